@@ -1,0 +1,325 @@
+"""Gaussian maths of interaction primitives: conditioning, marginal likelihoods, moments.
+
+Notation: ``K`` mixture components, ``N`` basis functions per DOF, ``P`` observed DOFs,
+``Q`` controlled DOFs. The observed agent's weights ``w_o`` (length ``M = P N``) are
+stored DOF-major: ``w_o = [w_1 (N), ..., w_P (N)]`` (eq. 3.4). A reading at phase ``tau``
+is ``z = H_tau w_o + eps``, ``eps ~ N(0, alpha I_P)`` (eq. 3.20-3.22), where
+``H_tau = I_P kron phi_tau^T`` is block sparse (eq. 3.21): each DOF touches only its own
+``N`` weights. Every routine below exploits that block structure instead of forming ``H``.
+
+The readings depend on the weights only through ``w_o``, so a filter runs on the observed
+block alone; the controlled weights follow exactly by Gaussian regression
+(:class:`Regression`) whenever a prediction is asked for.
+
+All covariance updates are written as ``Sigma - V^T V`` (a symmetric downdate with ``V``
+from a Cholesky solve) or ``B^T B`` (information form), so covariances stay symmetric
+positive semi-definite; no explicit inverse is formed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "LOG_2PI",
+    "cholesky",
+    "mvn_logpdf",
+    "logsumexp",
+    "BlockPosterior",
+    "Regression",
+    "trajectory_moments",
+    "mixture_moments",
+]
+
+LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+def cholesky(cov: np.ndarray, what: str = "covariance") -> np.ndarray:
+    """Lower Cholesky factor of a symmetric positive definite matrix (stacked allowed).
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        With a message naming ``what`` when the matrix is not positive definite.
+    """
+    try:
+        return np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        raise np.linalg.LinAlgError(
+            f"the {what} is not positive definite; increase the regularisation "
+            f"(covariance_floor / observation_noise)") from None
+
+
+def logsumexp(a: np.ndarray, axis: int = -1) -> np.ndarray:
+    """``log(sum(exp(a)))`` along ``axis`` without overflow; ``-inf`` rows give ``-inf``."""
+    m = np.max(a, axis=axis, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
+    return np.squeeze(out, axis=axis)
+
+
+def mvn_logpdf(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> float:
+    """Log density of ``N(mean, cov)`` at ``x`` (all shape ``(d,)`` / ``(d, d)``).
+
+    Uses the Cholesky factor: ``log det cov = 2 sum log diag L``.
+    """
+    chol = cholesky(cov)
+    u = np.linalg.solve(chol, x - mean)
+    return float(-0.5 * (u @ u) - np.log(np.diag(chol)).sum() - 0.5 * x.shape[0] * LOG_2PI)
+
+
+@dataclass(frozen=True)
+class BlockPosterior:
+    """Gaussian mixture over the observed agent's weights ``w_o``, one Gaussian per component.
+
+    Conditioning returns a new object (the prior stays inspectable).
+
+    Attributes
+    ----------
+    means : ndarray, shape (K, M)
+        Component means of ``w_o``.
+    covs : ndarray, shape (K, M, M)
+        Component covariances of ``w_o``.
+    log_weights : ndarray, shape (K,)
+        ``log alpha_k + log p(readings so far | k)``: the unnormalised log posterior of the
+        components (eq. 3.33 with the exact marginal likelihood).
+    n_dofs : int
+        ``P``.
+    n_steps : int
+        Number of readings conditioned on so far.
+    """
+
+    means: np.ndarray
+    covs: np.ndarray
+    log_weights: np.ndarray
+    n_dofs: int
+    n_steps: int = 0
+
+    @property
+    def n_basis(self) -> int:
+        """``N``."""
+        return self.means.shape[1] // self.n_dofs
+
+    @property
+    def responsibilities(self) -> np.ndarray:
+        """Posterior over components ``p(k | readings)``, shape ``(K,)`` (log-space softmax)."""
+        lw = self.log_weights - logsumexp(self.log_weights)
+        return np.exp(lw)
+
+    def expected_readings(self, phi: np.ndarray) -> np.ndarray:
+        """Mean reading of each component at a phase with basis row ``phi``, shape ``(K, P)``."""
+        k, m = self.means.shape
+        return self.means.reshape(k, self.n_dofs, m // self.n_dofs) @ phi
+
+    def condition_reading(self, phi: np.ndarray, z: np.ndarray, alpha: float) -> BlockPosterior:
+        """Condition on one reading (the sequential update of eq. 3.17-3.19).
+
+        Parameters
+        ----------
+        phi : ndarray, shape (N,)
+            Basis row at the reading's phase.
+        z : ndarray, shape (P,)
+            The observed agent's reading.
+        alpha : float
+            Observation noise variance (eq. 3.22).
+
+        Returns
+        -------
+        BlockPosterior
+            The posterior, with ``log_weights`` increased by each component's exact
+            predictive log density of the reading.
+        """
+        k, m = self.means.shape
+        p = self.n_dofs
+        n = m // p
+        cross = phi @ self.covs.reshape(k, p, n, m)               # H Sigma, (K, P, M)
+        innov_cov = cross.reshape(k, p, p, n) @ phi                # H Sigma H^T, (K, P, P)
+        innov_cov[:, range(p), range(p)] += alpha                  # + alpha I  (eq. 3.19)
+        resid = z - self.means.reshape(k, p, n) @ phi              # z - H mu,  (K, P)
+        chol = np.linalg.cholesky(innov_cov)
+        sol = np.linalg.solve(chol, np.concatenate([cross, resid[:, :, None]], axis=2))
+        v, u = sol[:, :, :m], sol[:, :, m]                          # L^-1 H Sigma, L^-1 r
+        means = self.means + np.einsum("kpm,kp->km", v, u)         # eq. 3.17
+        vt = v.transpose(0, 2, 1)
+        covs = self.covs - vt @ v                                  # eq. 3.18, symmetric form
+        covs = 0.5 * (covs + covs.transpose(0, 2, 1))
+        logdet = 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
+        loglik = -0.5 * (np.einsum("kp,kp->k", u, u) + logdet + p * LOG_2PI)
+        return BlockPosterior(means, covs, self.log_weights + loglik, p, self.n_steps + 1)
+
+    def condition_batch(self, phis: np.ndarray, readings: np.ndarray,
+                        alpha: float) -> BlockPosterior:
+        """Condition on many readings at once, in information form.
+
+        With ``G = I_P kron (Phi^T Phi) / alpha`` and ``Sigma = L L^T``, the posterior is
+        ``Sigma+ = L (I + L^T G L)^-1 L^T`` and ``mu+ = mu + Sigma+ H^T (z - H mu) / alpha``,
+        equal to eq. 3.17-3.19 applied to the stacked readings. The exact log marginal
+        likelihood of the stacked readings (matrix determinant lemma and Woodbury) is added
+        to ``log_weights``. Cost ``O(T P N + P^3 N^3)`` instead of ``O((T P)^3)``.
+
+        Parameters
+        ----------
+        phis : ndarray, shape (T, N)
+            Basis rows at the readings' phases.
+        readings : ndarray, shape (T, P)
+            The observed agent's readings.
+        alpha : float
+            Observation noise variance.
+        """
+        t_steps = readings.shape[0]
+        if t_steps == 0:
+            return self
+        k, m = self.means.shape
+        p = self.n_dofs
+        n = m // p
+        gram = phis.T @ phis / alpha                               # (N, N)
+        means, covs, loglik = np.empty_like(self.means), np.empty_like(self.covs), np.empty(k)
+        eye = np.eye(m)
+        for c in range(k):
+            mu = self.means[c]
+            chol = cholesky(self.covs[c], "weight covariance")
+            resid = readings - phis @ mu.reshape(p, n).T           # (T, P)
+            g = (phis.T @ resid).T.reshape(m) / alpha              # H^T r / alpha
+            gl = (gram @ chol.reshape(p, n, m)).reshape(m, m)      # G L (block diagonal G)
+            inner = eye + chol.T @ gl
+            r_chol = cholesky(0.5 * (inner + inner.T), "information matrix")
+            b = np.linalg.solve(r_chol, chol.T)                     # R^-1 L^T
+            cov_post = b.T @ b
+            bg = b @ g
+            means[c] = mu + cov_post @ g
+            covs[c] = 0.5 * (cov_post + cov_post.T)
+            logdet = 2.0 * np.log(np.diag(r_chol)).sum() + t_steps * p * np.log(alpha)
+            quad = np.sum(resid * resid) / alpha - bg @ bg
+            loglik[c] = -0.5 * (quad + logdet + t_steps * p * LOG_2PI)
+        return BlockPosterior(means, covs, self.log_weights + loglik, p,
+                              self.n_steps + t_steps)
+
+    def thesis_log_likelihood(self, phis: np.ndarray, readings: np.ndarray,
+                              alpha: float) -> np.ndarray:
+        """The thesis's approximate cluster likelihood (eq. 3.37-3.38), in log space.
+
+        ``log sum_tau N(q_tau; phi_tau^T mu_k, H_tau Sigma_k H_tau^T + alpha I)``: a *sum*
+        of per-step densities under the prior, kept for comparison with the exact marginal
+        likelihood of :meth:`condition_batch`. Shape ``(K,)``.
+        """
+        k, m = self.means.shape
+        p = self.n_dofs
+        n = m // p
+        out = np.empty(k)
+        for c in range(k):
+            mean = phis @ self.means[c].reshape(p, n).T            # (T, P)
+            blocks = self.covs[c].reshape(p, n, p, n)
+            cov = np.einsum("tn,pnqm,tm->tpq", phis, blocks, phis)
+            cov[:, range(p), range(p)] += alpha
+            chol = np.linalg.cholesky(cov)
+            u = np.linalg.solve(chol, (readings - mean)[:, :, None])[:, :, 0]
+            logdet = 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
+            per_step = -0.5 * (np.sum(u * u, axis=1) + logdet + p * LOG_2PI)
+            out[c] = logsumexp(per_step)
+        return out
+
+
+@dataclass(frozen=True)
+class Regression:
+    """Exact Gaussian regression of other weights ``w_c`` on the observed weights ``w_o``.
+
+    For each component, ``w_c | w_o ~ N(mu_c + A (w_o - mu_o), S)`` with
+    ``A = Sigma_co Sigma_oo^-1`` and ``S = Sigma_cc - A Sigma_oc``. When ``w_o`` has the
+    posterior ``N(m, V)``, ``w_c`` has mean ``mu_c + A (m - mu_o)`` and covariance
+    ``S + A V A^T``: exactly the marginal of conditioning the full weight vector.
+
+    Attributes
+    ----------
+    mean_o : ndarray, shape (K, M)
+    mean_c : ndarray, shape (K, Mc)
+    gain : ndarray, shape (K, Mc, M)
+        ``A``.
+    residual_cov : ndarray, shape (K, Mc, Mc)
+        ``S``.
+    """
+
+    mean_o: np.ndarray
+    mean_c: np.ndarray
+    gain: np.ndarray
+    residual_cov: np.ndarray
+
+    @classmethod
+    def from_joint(cls, means: np.ndarray, covs: np.ndarray, obs_idx: np.ndarray,
+                   ctl_idx: np.ndarray) -> Regression:
+        """Build from joint means ``(K, M_all)`` and covariances ``(K, M_all, M_all)``."""
+        k = means.shape[0]
+        gains, resid = [], []
+        for c in range(k):
+            s_oo = covs[c][np.ix_(obs_idx, obs_idx)]
+            s_co = covs[c][np.ix_(ctl_idx, obs_idx)]
+            s_cc = covs[c][np.ix_(ctl_idx, ctl_idx)]
+            chol = cholesky(s_oo, "observed weight covariance")
+            a = np.linalg.solve(chol.T, np.linalg.solve(chol, s_co.T)).T  # Sigma_co Sigma_oo^-1
+            s = s_cc - a @ s_co.T
+            gains.append(a)
+            resid.append(0.5 * (s + s.T))
+        return cls(means[:, obs_idx].copy(), means[:, ctl_idx].copy(), np.array(gains),
+                   np.array(resid))
+
+    def predict(self, posterior: BlockPosterior) -> tuple[np.ndarray, np.ndarray]:
+        """Means ``(K, Mc)`` and covariances ``(K, Mc, Mc)`` of ``w_c`` given the posterior."""
+        delta = posterior.means - self.mean_o
+        means = self.mean_c + np.einsum("kcm,km->kc", self.gain, delta)
+        covs = self.residual_cov + self.gain @ posterior.covs @ self.gain.transpose(0, 2, 1)
+        return means, 0.5 * (covs + covs.transpose(0, 2, 1))
+
+
+def trajectory_moments(phis: np.ndarray, means: np.ndarray, covs: np.ndarray, n_dofs: int, *,
+                       joint: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Trajectory mean and covariance implied by weight Gaussians (eq. 3.15, noise-free).
+
+    Parameters
+    ----------
+    phis : ndarray, shape (n, N)
+        Basis rows at the phases.
+    means : ndarray, shape (K, n_dofs * N)
+        Weight means, DOF-major.
+    covs : ndarray, shape (K, n_dofs * N, n_dofs * N)
+        Weight covariances.
+    n_dofs : int
+        Number of DOFs the weights describe.
+    joint : bool
+        Return the full covariance over all phases, shape ``(K, n * n_dofs, n * n_dofs)``
+        (phase-major), instead of the per-phase blocks ``(K, n, n_dofs, n_dofs)``.
+
+    Returns
+    -------
+    mean : ndarray, shape (K, n, n_dofs)
+    cov : ndarray, shape (K, n, n_dofs, n_dofs) or (K, n * n_dofs, n * n_dofs)
+    """
+    k = means.shape[0]
+    n_b = phis.shape[1]
+    mean = np.einsum("tn,kdn->ktd", phis, means.reshape(k, n_dofs, n_b))
+    blocks = covs.reshape(k, n_dofs, n_b, n_dofs, n_b)
+    if joint:
+        cov = np.einsum("tn,kpnqm,sm->ktpsq", phis, blocks, phis, optimize=True)
+        size = phis.shape[0] * n_dofs
+        cov = cov.reshape(k, size, size)
+    else:
+        cov = np.einsum("tn,kpnqm,tm->ktpq", phis, blocks, phis, optimize=True)
+    return mean, cov
+
+
+def mixture_moments(weights: np.ndarray, means: np.ndarray,
+                    covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and covariance of a mixture (moment matching over the first axis).
+
+    ``weights`` ``(K,)``, ``means`` ``(K, ...)`` with trailing shape ``S``, ``covs``
+    ``(K, ..., d, d)`` where ``means[..., d]`` pairs with the last two axes of ``covs``.
+    Returns ``mean`` of shape ``S`` and ``cov`` of the covariance's trailing shape:
+    ``sum_k w_k (Sigma_k + mu_k mu_k^T) - mu mu^T``.
+    """
+    mean = np.tensordot(weights, means, axes=1)
+    if weights.shape[0] == 1:
+        return mean, covs[0]
+    dev = means - mean
+    spread = dev[..., :, None] * dev[..., None, :]
+    cov = np.tensordot(weights, covs + spread, axes=1)
+    return mean, cov

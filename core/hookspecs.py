@@ -1,0 +1,78 @@
+"""Hook specifications of the ``mixip`` plugin system (pluggy).
+
+A plugin is a module (or object) with functions marked ``@mixip.hookimpl`` whose names
+are the hooks below. Each hook receives a :class:`~mixip.registry.Registry` and registers
+factories on it with ``registry.add(name, factory)``. Plugins are found through the
+``mixip`` entry-point group::
+
+    [project.entry-points.mixip]
+    myplugin = "mypkg.plugin"
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import pluggy
+
+if TYPE_CHECKING:
+    from .registry import Registry
+
+__all__ = ["hookspec", "hookimpl", "HOOK_KINDS"]
+
+PROJECT = "mixip"
+hookspec = pluggy.HookspecMarker(PROJECT)
+hookimpl = pluggy.HookimplMarker(PROJECT)
+
+#: hook name -> the kind of backend it registers
+HOOK_KINDS = {
+    "mixip_register_bases": "basis",
+    "mixip_register_mixtures": "mixture",
+    "mixip_register_phase_estimators": "phase",
+    "mixip_register_strategies": "strategy",
+    "mixip_register_safety_monitors": "safety",
+}
+
+
+@hookspec
+def mixip_register_bases(registry: Registry) -> None:
+    """Register basis-function factories (called once when the registries are built).
+
+    A factory takes ``n_basis`` and keyword parameters and returns a
+    :class:`~mixip.interfaces.Basis`.
+    """
+
+
+@hookspec
+def mixip_register_mixtures(registry: Registry) -> None:
+    """Register weight-distribution estimators (called once when the registries are built).
+
+    A factory takes keyword parameters and returns a
+    :class:`~mixip.interfaces.MixtureEstimator`.
+    """
+
+
+@hookspec
+def mixip_register_phase_estimators(registry: Registry) -> None:
+    """Register phase estimators (called once when the registries are built).
+
+    A factory takes keyword parameters and returns a
+    :class:`~mixip.interfaces.PhaseEstimator`.
+    """
+
+
+@hookspec
+def mixip_register_strategies(registry: Registry) -> None:
+    """Register multi-agent strategies (called once when the registries are built).
+
+    A factory takes keyword parameters and returns a :class:`~mixip.interfaces.Strategy`.
+    """
+
+
+@hookspec
+def mixip_register_safety_monitors(registry: Registry) -> None:
+    """Register safety monitors (called once when the registries are built).
+
+    A factory takes keyword parameters and returns a
+    :class:`~mixip.interfaces.SafetyMonitor`.
+    """

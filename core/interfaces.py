@@ -1,0 +1,171 @@
+"""Interfaces every backend implements (structural ``Protocol`` types).
+
+A backend need not inherit from these classes; it only needs the attributes and methods
+below. :mod:`mixip.testing` checks a backend against its interface.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from .pipeline import StepContext
+
+__all__ = [
+    "Basis",
+    "WeightMixture",
+    "MixtureEstimator",
+    "PhaseEstimate",
+    "PhaseTracker",
+    "PhaseEstimator",
+    "Link",
+    "Strategy",
+    "SafetyMonitor",
+]
+
+
+@runtime_checkable
+class Basis(Protocol):
+    """A set of ``n_basis`` basis functions over the phase (thesis §3.1.1).
+
+    ``basis(phases)`` returns the design matrix ``Phi`` of shape ``(n_phases, n_basis)``
+    whose row ``t`` is ``phi_t`` of eq. 3.1; ``basis.derivative(phases)`` its derivative
+    with respect to the phase, same shape. ``params()`` returns the JSON-serialisable
+    keyword arguments that rebuild the basis through its registered factory.
+    """
+
+    n_basis: int
+
+    def __call__(self, phases: np.ndarray) -> np.ndarray: ...  # noqa: D102
+
+    def derivative(self, phases: np.ndarray) -> np.ndarray: ...  # noqa: D102
+
+    def params(self) -> dict[str, Any]: ...  # noqa: D102
+
+
+@dataclass(frozen=True)
+class WeightMixture:
+    """A Gaussian mixture over the combined weight vector (eq. 3.5 for one component).
+
+    Attributes
+    ----------
+    weights : ndarray, shape (n_components,)
+        Mixing proportions ``alpha_k``; positive, summing to one.
+    means : ndarray, shape (n_components, n_weights)
+        Component means ``mu_k``.
+    covariances : ndarray, shape (n_components, n_weights, n_weights)
+        Component covariances ``Sigma_k``, symmetric positive definite.
+    """
+
+    weights: np.ndarray
+    means: np.ndarray
+    covariances: np.ndarray
+
+    def __post_init__(self) -> None:
+        k, m = np.shape(self.means)
+        if np.shape(self.weights) != (k,) or np.shape(self.covariances) != (k, m, m):
+            raise ValueError(
+                f"inconsistent mixture: weights {np.shape(self.weights)}, means "
+                f"{np.shape(self.means)}, covariances {np.shape(self.covariances)}; expected "
+                f"({k},), ({k}, {m}), ({k}, {m}, {m})")
+        w = np.asarray(self.weights)
+        if not (np.all(w > 0) and abs(w.sum() - 1.0) < 1e-9):
+            raise ValueError(f"mixture weights must be positive and sum to 1, got {w}")
+
+    @property
+    def n_components(self) -> int:
+        """Number of components ``K``."""
+        return int(self.weights.shape[0])
+
+
+@runtime_checkable
+class MixtureEstimator(Protocol):
+    """Learns a :class:`WeightMixture` from the demonstrations' weight vectors.
+
+    ``fit(weights, labels=None, rng=...)`` takes ``weights`` of shape
+    ``(n_demos, n_weights)`` and optional integer task ``labels`` of shape ``(n_demos,)``
+    (when given, one component per label: supervised) and returns a ``WeightMixture``.
+    """
+
+    def fit(self, weights: np.ndarray, *, labels: np.ndarray | None,  # noqa: D102
+            rng: np.random.Generator) -> WeightMixture: ...
+
+    def params(self) -> dict[str, Any]: ...  # noqa: D102
+
+
+@dataclass(frozen=True)
+class PhaseEstimate:
+    """A phase estimate for the latest reading.
+
+    Attributes
+    ----------
+    phase : float
+        Estimated phase in [0, 1].
+    std : float
+        Its standard deviation (0 when the phase is known).
+    velocity : float
+        Phase change per reading (``nan`` when unknown).
+    per_component : ndarray, shape (n_components,), optional
+        Phase estimate of each mixture component, when the estimator keeps one each.
+    """
+
+    phase: float
+    std: float = 0.0
+    velocity: float = float("nan")
+    per_component: np.ndarray | None = None
+
+
+class PhaseTracker(Protocol):
+    """The per-session state of a phase estimator.
+
+    ``update(reading, phase=None, t=None)`` consumes one reading of the observed agent,
+    shape ``(P,)``, and returns a :class:`PhaseEstimate`; ``batch(observed_rows, phases)``
+    returns the phases of a whole prefix, shape ``(n_steps,)``.
+    """
+
+    def update(self, reading: np.ndarray, *, phase: float | None,  # noqa: D102
+               t: float | None) -> PhaseEstimate: ...
+
+    def batch(self, observed_rows: np.ndarray,  # noqa: D102
+              phases: np.ndarray | None) -> np.ndarray: ...
+
+
+class PhaseEstimator(Protocol):
+    """Factory of :class:`PhaseTracker` objects for a fitted model."""
+
+    def start(self, model: Any) -> PhaseTracker: ...  # noqa: D102
+
+    def params(self) -> dict[str, Any]: ...  # noqa: D102
+
+
+@dataclass(frozen=True)
+class Link:
+    """One interaction primitive of a strategy: ``observed`` predicts ``controlled``."""
+
+    observed: str
+    controlled: tuple[str, ...] = field(default_factory=tuple)
+
+
+class Strategy(Protocol):
+    """Multi-agent strategy (thesis §3.4): which interaction primitives to learn.
+
+    ``plan(agent_names, observed)`` returns the :class:`Link` objects, in prediction order.
+    One-to-all is a single link from the observed agent to every other agent (eq. 3.51).
+    """
+
+    def plan(self, agent_names: tuple[str, ...],  # noqa: D102
+             observed: str) -> list[Link]: ...
+
+    def params(self) -> dict[str, Any]: ...  # noqa: D102
+
+
+class SafetyMonitor(Protocol):
+    """A check run in the session pipeline after prediction (thesis §3.3).
+
+    ``check(context)`` returns ``None`` when all is well or a reason string to halt.
+    """
+
+    def check(self, context: StepContext) -> str | None: ...  # noqa: D102

@@ -1,0 +1,384 @@
+"""``InteractionPrimitives``: the model users fit, condition and run online."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .agents import Agent, DemonstrationSet
+from .errors import NotFittedError
+from .fitting import fit_weights
+from .gaussian import BlockPosterior, Regression, mixture_moments, trajectory_moments
+from .interfaces import Link, WeightMixture
+from .prediction import Prediction
+from .registry import default_registries
+from .validation import as_finite_array, as_generator, check_int, check_positive_float
+
+if TYPE_CHECKING:
+    from .pipeline import Session
+
+__all__ = ["InteractionPrimitives"]
+
+_PREDICTIONS = ("soft", "hard")
+_BACKENDS = (("basis", "basis"), ("mixture", "mixture"), ("phase", "phase"),
+             ("strategy", "strategy"))
+
+
+class InteractionPrimitives:
+    """A (mixture of) interaction ProMP(s) over several agents (thesis §3.1-3.4).
+
+    Parameters follow scikit-learn conventions: ``__init__`` stores them, :meth:`fit`
+    validates them and returns ``self``; learned attributes end in ``_``.
+
+    Parameters
+    ----------
+    observed : str
+        Name of the observed agent; every other agent is controlled.
+    basis : str or Basis
+        Registered basis name (``"gaussian"``, ``"vonmises"``, or a plugin's), or an object.
+    n_basis : int
+        Number of basis functions ``N`` per DOF.
+    mixture : str or MixtureEstimator
+        Weight-distribution estimator (``"gaussian"``: one Gaussian, one per task label).
+    phase : str or PhaseEstimator
+        Phase estimator used online and by :meth:`predict` with ``phases=None``.
+    strategy : str or Strategy
+        Multi-agent strategy (``"one-to-all"``).
+    observation_noise : float, optional
+        Variance ``alpha`` of the observation noise (eq. 3.22). ``None``: the mean squared
+        residual of the weight fit over the observed agent's DOFs (``observation_noise_``).
+    ridge : float
+        Relative ridge of the weight fit (:func:`mixip.fitting.fit_weights`).
+    prediction : {"soft", "hard"}
+        With several components: predict with the mixture of the conditioned components
+        (moment matched) or with the most probable one (thesis Algorithm 2).
+    basis_params, mixture_params, phase_params, strategy_params : dict, optional
+        Keyword parameters of the backends (when given by name).
+    random_state : int, Generator or None
+        Seed of the estimators that draw random numbers.
+
+    Attributes
+    ----------
+    agents_ : tuple of Agent
+    controlled_ : tuple of str
+        The controlled agents, in column order.
+    basis_ : Basis
+    weights_ : ndarray, shape (n_demos, n_dofs * N)
+        Weights of the training demonstrations (eq. 3.4).
+    mixture_ : WeightMixture
+        The learned distribution over the weights.
+    observation_noise_ : float
+        The ``alpha`` in use.
+    residual_var_ : ndarray, shape (n_dofs,)
+        Mean squared residual of the weight fit per DOF.
+    """
+
+    def __init__(self, observed: str | None = None, *, basis: Any = "gaussian",
+                 n_basis: int = 15, mixture: Any = "gaussian", phase: Any = "known",
+                 strategy: Any = "one-to-all", observation_noise: float | None = None,
+                 ridge: float = 1e-6, prediction: str = "soft",
+                 basis_params: dict | None = None, mixture_params: dict | None = None,
+                 phase_params: dict | None = None, strategy_params: dict | None = None,
+                 random_state: Any = None) -> None:
+        self.observed = observed
+        self.basis = basis
+        self.n_basis = n_basis
+        self.mixture = mixture
+        self.phase = phase
+        self.strategy = strategy
+        self.observation_noise = observation_noise
+        self.ridge = ridge
+        self.prediction = prediction
+        self.basis_params = basis_params
+        self.mixture_params = mixture_params
+        self.phase_params = phase_params
+        self.strategy_params = strategy_params
+        self.random_state = random_state
+
+    def __repr__(self) -> str:
+        fitted = "fitted" if self.is_fitted else "not fitted"
+        return (f"InteractionPrimitives(observed={self.observed!r}, basis={self.basis!r}, "
+                f"n_basis={self.n_basis}, mixture={self.mixture!r}, phase={self.phase!r}; "
+                f"{fitted})")
+
+    # ------------------------------------------------------------------ configuration
+    def get_params(self) -> dict[str, Any]:
+        """The constructor parameters (scikit-learn convention)."""
+        return {name: getattr(self, name) for name in (
+            "observed", "basis", "n_basis", "mixture", "phase", "strategy",
+            "observation_noise", "ridge", "prediction", "basis_params", "mixture_params",
+            "phase_params", "strategy_params", "random_state")}
+
+    def _resolve(self) -> dict[str, Any]:
+        """Validate the parameters and build the backends (``{kind: (name, object)}``)."""
+        check_int(self.n_basis, "n_basis", minimum=2)
+        check_positive_float(self.ridge, "ridge", allow_zero=True)
+        if self.observation_noise is not None:
+            check_positive_float(self.observation_noise, "observation_noise")
+        if self.prediction not in _PREDICTIONS:
+            raise ValueError(f"prediction must be 'soft' or 'hard', got {self.prediction!r}")
+        regs = default_registries()
+        built = {}
+        for attr, kind in _BACKENDS:
+            spec = getattr(self, attr)
+            params = dict(getattr(self, f"{attr}_params") or {})
+            if kind == "basis":
+                params.setdefault("n_basis", self.n_basis)
+            if isinstance(spec, str):
+                built[kind] = (spec, getattr(regs, kind).create(spec, **params))
+            else:
+                built[kind] = (_registered_name(getattr(regs, kind), spec), spec)
+        return built
+
+    # ---------------------------------------------------------------------- fitting
+    def fit(self, demos: DemonstrationSet, labels: Sequence[int] | None = None
+            ) -> InteractionPrimitives:
+        """Learn the interaction primitive(s) from demonstrations.
+
+        Parameters
+        ----------
+        demos : DemonstrationSet
+            From :func:`mixip.load_demonstrations`.
+        labels : sequence of int, optional
+            Task label of each demonstration (defaults to ``demos.labels``); when given,
+            each task gets its own mixture component (supervised).
+
+        Returns
+        -------
+        InteractionPrimitives
+            ``self``, fitted.
+        """
+        if not isinstance(demos, DemonstrationSet):
+            raise ValueError(f"fit expects a DemonstrationSet (see mixip.load_demonstrations), "
+                             f"got {type(demos).__name__}")
+        built = self._resolve()
+        names = tuple(a.name for a in demos.agents)
+        if self.observed not in names:
+            raise ValueError(f"observed must name one of the agents {list(names)}, "
+                             f"got {self.observed!r}")
+        links = built["strategy"][1].plan(names, self.observed)
+        if len(links) != 1 or links[0].observed != self.observed:
+            raise ValueError(f"strategy {built['strategy'][0]!r} plans {len(links)} links; "
+                             f"InteractionPrimitives fits single-link (one-to-all) strategies")
+        if labels is None:
+            labels = demos.labels
+        elif len(labels) != len(demos):
+            raise ValueError(f"expected {len(demos)} labels (one per demonstration), "
+                             f"got {len(labels)}")
+        labels_arr = None if labels is None else np.asarray(labels)
+        basis = built["basis"][1]
+        wfit = fit_weights(demos, basis, ridge=self.ridge)
+        mixture = built["mixture"][1].fit(wfit.weights, labels=labels_arr,
+                                          rng=as_generator(self.random_state))
+        self._set_fitted(demos.agents, built, links, wfit.weights, wfit.residual_var, mixture)
+        return self
+
+    def _set_fitted(self, agents: tuple[Agent, ...], built: dict[str, Any], links: list[Link],
+                    weights: np.ndarray, residual_var: np.ndarray,
+                    mixture: WeightMixture) -> None:
+        """Set the learned state and everything derived from it (also used by loading)."""
+        self.agents_ = tuple(agents)
+        self.backends_ = built
+        self.basis_ = built["basis"][1]
+        self.links_ = links
+        self.controlled_ = links[0].controlled
+        self.weights_ = weights
+        self.residual_var_ = residual_var
+        self.mixture_ = mixture
+        n_b = self.basis_.n_basis
+        dof_start, obs_dofs, ctl_dofs = 0, [], []
+        self.dof_names_ = []
+        for agent in agents:
+            dofs = list(range(dof_start, dof_start + agent.dofs))
+            (obs_dofs if agent.name == self.observed else ctl_dofs).extend(dofs)
+            self.dof_names_ += [f"{agent.name}[{i}]" for i in range(agent.dofs)]
+            dof_start += agent.dofs
+        self.observed_dofs_ = np.array(obs_dofs)
+        self.controlled_dofs_ = np.array(ctl_dofs)
+        self._obs_idx = (self.observed_dofs_[:, None] * n_b + np.arange(n_b)).ravel()
+        self._ctl_idx = (self.controlled_dofs_[:, None] * n_b + np.arange(n_b)).ravel()
+        if self.observation_noise is None:
+            alpha = float(np.mean(residual_var[self.observed_dofs_]))
+            scale = float(np.mean(np.diagonal(mixture.covariances, axis1=1, axis2=2)))
+            alpha = max(alpha, 1e-12 * max(scale, 1e-300), 1e-300)
+        else:
+            alpha = float(self.observation_noise)
+        self.observation_noise_ = alpha
+        self._regression = Regression.from_joint(mixture.means, mixture.covariances,
+                                                 self._obs_idx, self._ctl_idx)
+        o = np.ix_(self._obs_idx, self._obs_idx)
+        self.observed_prior_ = BlockPosterior(
+            mixture.means[:, self._obs_idx].copy(),
+            np.array([c[o] for c in mixture.covariances]),
+            np.log(mixture.weights), len(obs_dofs))
+
+    @property
+    def is_fitted(self) -> bool:
+        """Whether :meth:`fit` (or loading) has set the learned state."""
+        return hasattr(self, "mixture_")
+
+    def _check_fitted(self, what: str) -> None:
+        if not self.is_fitted:
+            raise NotFittedError(f"this InteractionPrimitives is not fitted yet; call "
+                                 f"fit(demos) before {what}")
+
+    @property
+    def n_observed_dofs(self) -> int:
+        """``P``: DOFs of the observed agent."""
+        self._check_fitted("n_observed_dofs")
+        return int(self.observed_dofs_.size)
+
+    @property
+    def n_controlled_dofs(self) -> int:
+        """``Q``: DOFs of all controlled agents."""
+        self._check_fitted("n_controlled_dofs")
+        return int(self.controlled_dofs_.size)
+
+    # -------------------------------------------------------------------- inference
+    def _phases(self, phases: Any, name: str = "phases") -> np.ndarray:
+        arr = as_finite_array(phases if np.ndim(phases) else [phases], name, ndim=1)
+        if np.any(arr < 0) or np.any(arr > 1):
+            raise ValueError(f"{name} must lie in [0, 1], got values in "
+                             f"[{arr.min():.4g}, {arr.max():.4g}]")
+        return arr
+
+    def trajectory_distribution(self, phases: Any, *, joint: bool = False
+                                ) -> tuple[np.ndarray, np.ndarray]:
+        """Prior distribution of the noise-free trajectory of all DOFs (eq. 3.15).
+
+        Parameters
+        ----------
+        phases : array_like, shape (n,)
+            Phases in [0, 1].
+        joint : bool
+            Return the covariance over all phases and DOFs, phase-major.
+
+        Returns
+        -------
+        mean : ndarray, shape (n, D)
+        cov : ndarray, shape (n, D, D), or (n * D, n * D) with ``joint=True``
+
+        Notes
+        -----
+        With several components the moments of the mixture are returned.
+        """
+        self._check_fitted("trajectory_distribution")
+        at = self._phases(phases)
+        phis = self.basis_(at)
+        n_dofs = len(self.dof_names_)
+        mix = self.mixture_
+        means, covs = trajectory_moments(phis, mix.means, mix.covariances, n_dofs, joint=joint)
+        if joint:
+            means = means.reshape(means.shape[0], -1)
+        return _reshape_mixture(mix.weights, means, covs, at.size, n_dofs, joint)
+
+    def _observed(self, observed_rows: Any) -> np.ndarray:
+        rows = as_finite_array(observed_rows, "observed_rows", ndim=2,
+                               columns=self.n_observed_dofs,
+                               what=f" (agent {self.observed!r})")
+        return rows
+
+    def condition(self, observed_rows: Any, phases: Any = None) -> BlockPosterior:
+        """Posterior over the observed agent's weights after a batch of readings.
+
+        Parameters
+        ----------
+        observed_rows : array_like, shape (n_steps, P)
+            Readings of the observed agent.
+        phases : array_like, shape (n_steps,), optional
+            Their phases; ``None`` asks the phase estimator.
+
+        Returns
+        -------
+        BlockPosterior
+            With the components' exact log marginal likelihoods in ``log_weights``.
+        """
+        return self._condition(observed_rows, phases)[0]
+
+    def _condition(self, observed_rows: Any, phases: Any) -> tuple[BlockPosterior, np.ndarray]:
+        self._check_fitted("condition")
+        rows = self._observed(observed_rows)
+        tracker = self.backends_["phase"][1].start(self)
+        ph = tracker.batch(rows, None if phases is None else self._phases(phases))
+        if ph.shape != (rows.shape[0],):
+            raise ValueError(f"expected {rows.shape[0]} phases (one per observed row), "
+                             f"got {ph.shape[0]}")
+        return self.observed_prior_.condition_batch(self.basis_(ph), rows,
+                                                    self.observation_noise_), ph
+
+    def predict(self, observed_rows: Any, phases: Any = None, at: Any = None) -> Prediction:
+        """Predict the controlled agents from a partial observation of the observed agent.
+
+        Parameters
+        ----------
+        observed_rows : array_like, shape (n_steps, P)
+            Readings of the observed agent (a prefix of its movement; may be empty).
+        phases : array_like, shape (n_steps,), optional
+            Phases of the readings; ``None`` asks the phase estimator.
+        at : array_like, shape (n_at,), optional
+            Phases to predict at; default 100 evenly spaced phases in [0, 1].
+
+        Returns
+        -------
+        Prediction
+        """
+        posterior, ph = self._condition(observed_rows, phases)
+        last = float(ph[-1]) if ph.size else float("nan")
+        return self.predict_from(posterior, at, phase=last)
+
+    def predict_from(self, posterior: BlockPosterior, at: Any = None, *,
+                     phase: float = float("nan")) -> Prediction:
+        """Prediction of the controlled agents from a posterior over the observed weights."""
+        self._check_fitted("predict_from")
+        at_arr = np.linspace(0.0, 1.0, 100) if at is None else self._phases(at, "at")
+        phis = self.basis_(at_arr)
+        w_means, w_covs = self._regression.predict(posterior)
+        q = self.n_controlled_dofs
+        comp_means, comp_covs = trajectory_moments(phis, w_means, w_covs, q)
+        resp = posterior.responsibilities
+        if self.prediction == "hard" or resp.shape[0] == 1:
+            best = int(np.argmax(resp))
+            mean, cov = comp_means[best], comp_covs[best]
+        else:
+            mean, cov = mixture_moments(resp, comp_means, comp_covs)
+        names = tuple(self.dof_names_[d] for d in self.controlled_dofs_)
+        return Prediction(at_arr, mean, cov, phase, resp, comp_means, comp_covs, w_means,
+                          w_covs, phis, self.observation_noise_, self.prediction, names)
+
+    def session(self, **options: Any) -> Session:
+        """Start an online session (a :class:`~mixip.pipeline.Pipeline` of handlers).
+
+        Keyword options are passed to :class:`~mixip.pipeline.Session`.
+        """
+        self._check_fitted("session")
+        from .pipeline import Session
+
+        return Session(self, **options)
+
+    # ----------------------------------------------------------------- persistence
+    def save(self, path: Any, *, overwrite: bool = False) -> None:
+        """Save the fitted model to ``path`` (npz arrays + JSON metadata, no pickle).
+
+        See :func:`mixip.persistence.save_model`.
+        """
+        from .persistence import save_model
+
+        save_model(self, path, overwrite=overwrite)
+
+
+def _reshape_mixture(weights: np.ndarray, means: np.ndarray, covs: np.ndarray, n_at: int,
+                     n_dofs: int, joint: bool) -> tuple[np.ndarray, np.ndarray]:
+    mean, cov = mixture_moments(weights, means, covs)
+    if joint:
+        return mean.reshape(n_at, n_dofs), cov
+    return mean, cov
+
+
+def _registered_name(registry, obj: Any) -> str:
+    """Name under which ``obj``'s class is registered, or ``""`` (an ad-hoc object)."""
+    for entry in registry.entries():
+        if isinstance(entry.factory, type) and type(obj) is entry.factory:
+            return entry.name
+    return ""

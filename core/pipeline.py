@@ -1,0 +1,420 @@
+"""The online session: a chain-of-responsibility pipeline of handlers (thesis §4.2).
+
+Every reading passes through the handlers of :attr:`Session.pipeline` in order::
+
+    validate -> phase -> condition -> strategy -> safety -> command
+
+A handler is any callable ``handler(context)`` with a ``name``; it reads and writes the
+:class:`StepContext` and may stop the chain with ``context.halt(reason)``. Users insert
+their own handlers (logging, timing, extra checks) with :meth:`Pipeline.insert`.
+
+The thesis's online API maps onto the session: ``assign_cluster`` is
+:meth:`Session.assign_cluster`, ``predict_till_phase`` is
+:meth:`Session.predict_till_phase`, ``predict_at_phase`` is :meth:`Session.predict_at_phase`
+(one :meth:`Session.step`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .interfaces import PhaseEstimate
+
+if TYPE_CHECKING:
+    from .model import InteractionPrimitives
+    from .prediction import Prediction
+
+__all__ = ["StepContext", "StepResult", "Pipeline", "Session", "Handler"]
+
+Handler = Callable[["StepContext"], None]
+
+
+@dataclass
+class StepContext:
+    """What the handlers of one step share.
+
+    Attributes
+    ----------
+    session : Session
+    reading : Any
+        The raw reading as given.
+    z : ndarray, shape (P,), or None
+        The validated reading.
+    given_phase : float or None
+        The ``phase=`` argument of :meth:`Session.step`.
+    t : float or None
+        Timestamp in seconds.
+    estimate : PhaseEstimate or None
+    command : ndarray, shape (Q,), or None
+        Command for the controlled DOFs (the predicted position at the current phase).
+    command_cov : ndarray, shape (Q, Q), or None
+    halted : bool
+    reason : str or None
+    extras : dict
+        Free space for user handlers.
+    """
+
+    session: Session
+    reading: Any
+    given_phase: float | None
+    t: float | None
+    z: np.ndarray | None = None
+    estimate: PhaseEstimate | None = None
+    command: np.ndarray | None = None
+    command_cov: np.ndarray | None = None
+    halted: bool = False
+    reason: str | None = None
+    extras: dict[str, Any] = field(default_factory=dict)
+
+    def halt(self, reason: str) -> None:
+        """Stop the chain here; the session holds its last safe command."""
+        self.halted = True
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """Outcome of :meth:`Session.step`.
+
+    Attributes
+    ----------
+    phase : float
+        Phase estimate of the reading (``nan`` if the step halted before it was estimated).
+    phase_std : float
+    command : ndarray, shape (Q,)
+        Command for the controlled DOFs; the last safe command while halted (``nan`` before
+        any command was issued).
+    command_cov : ndarray, shape (Q, Q)
+    responsibilities : ndarray, shape (K,)
+    halted : bool
+    reason : str or None
+        Why the session is halted.
+    t : float or None
+    """
+
+    phase: float
+    phase_std: float
+    command: np.ndarray
+    command_cov: np.ndarray
+    responsibilities: np.ndarray
+    halted: bool
+    reason: str | None
+    t: float | None
+
+
+class Pipeline:
+    """An ordered chain of named handlers."""
+
+    def __init__(self, handlers: Iterable[Handler] = ()) -> None:
+        self._handlers: list[Handler] = []
+        for h in handlers:
+            self.insert(h)
+
+    @property
+    def names(self) -> list[str]:
+        """Handler names in order."""
+        return [_name(h) for h in self._handlers]
+
+    def __iter__(self):
+        return iter(self._handlers)
+
+    def __len__(self) -> int:
+        return len(self._handlers)
+
+    def insert(self, handler: Handler, *, before: str | None = None,
+               after: str | None = None) -> None:
+        """Add ``handler`` at the end, or before / after the handler of that name."""
+        if not callable(handler):
+            raise ValueError(f"a handler must be callable, got {handler!r}")
+        if _name(handler) in self.names:
+            raise ValueError(f"the pipeline already has a handler named {_name(handler)!r}")
+        if before is not None and after is not None:
+            raise ValueError("give before= or after=, not both")
+        if before is None and after is None:
+            self._handlers.append(handler)
+            return
+        index = self._index(before if before is not None else after)
+        self._handlers.insert(index if before is not None else index + 1, handler)
+
+    def remove(self, name: str) -> Handler:
+        """Remove and return the handler called ``name``."""
+        return self._handlers.pop(self._index(name))
+
+    def _index(self, name: str) -> int:
+        names = self.names
+        if name not in names:
+            raise ValueError(f"no handler named {name!r}; the pipeline has {names}")
+        return names.index(name)
+
+    def run(self, context: StepContext) -> StepContext:
+        """Run the handlers in order until one halts."""
+        for handler in self._handlers:
+            handler(context)
+            if context.halted:
+                break
+        return context
+
+
+def _name(handler: Any) -> str:
+    return getattr(handler, "name", None) or getattr(handler, "__name__", type(handler).__name__)
+
+
+class _Handler:
+    name = ""
+
+    def __init__(self, session: Session) -> None:
+        self.session = session
+
+
+class ValidateReading(_Handler):
+    """Check the reading's shape and values and the timestamp's order; halt if bad."""
+
+    name = "validate"
+
+    def __call__(self, ctx: StepContext) -> None:
+        s = self.session
+        p = s.model.n_observed_dofs
+        try:
+            z = np.asarray(ctx.reading, dtype=np.float64)
+        except (TypeError, ValueError):
+            ctx.halt(f"reading is not numeric: {ctx.reading!r:.60}")
+            return
+        if z.shape != (p,):
+            ctx.halt(f"expected a reading with {p} values (agent {s.model.observed!r}), "
+                     f"got shape {z.shape}")
+            return
+        if not np.all(np.isfinite(z)):
+            ctx.halt(f"reading contains NaN or inf at index {int(np.argmin(np.isfinite(z)))}")
+            return
+        if ctx.t is not None:
+            if not math.isfinite(ctx.t):
+                ctx.halt(f"timestamp t must be finite, got {ctx.t!r}")
+                return
+            if s.last_t is not None and ctx.t < s.last_t:
+                ctx.halt(f"timestamp went backwards: t={ctx.t} after t={s.last_t}")
+                return
+        ctx.z = z
+
+
+class EstimatePhase(_Handler):
+    """Ask the phase tracker for the reading's phase."""
+
+    name = "phase"
+
+    def __call__(self, ctx: StepContext) -> None:
+        try:
+            ctx.estimate = self.session.tracker.update(ctx.z, phase=ctx.given_phase, t=ctx.t)
+        except ValueError as exc:
+            ctx.halt(str(exc))
+
+
+class Condition(_Handler):
+    """Condition the observed weights on the reading (eq. 3.17-3.19, block sparse)."""
+
+    name = "condition"
+
+    def __call__(self, ctx: StepContext) -> None:
+        s = self.session
+        phi = s.model.basis_(np.array([ctx.estimate.phase]))[0]
+        s.posterior = s.posterior.condition_reading(phi, ctx.z, s.model.observation_noise_)
+
+
+class Command(_Handler):
+    """Predict the controlled DOFs at the current phase (plus ``lookahead``)."""
+
+    name = "strategy"
+
+    def __call__(self, ctx: StepContext) -> None:
+        s = self.session
+        target = min(ctx.estimate.phase + s.lookahead, 1.0)
+        ctx.command, ctx.command_cov = s.command_at(target)
+
+
+class Safety(_Handler):
+    """Run the session's safety monitors; the first to object halts."""
+
+    name = "safety"
+
+    def __call__(self, ctx: StepContext) -> None:
+        for monitor in self.session.monitors:
+            reason = monitor.check(ctx)
+            if reason:
+                ctx.halt(f"{_name(monitor)}: {reason}")
+                return
+
+
+class Issue(_Handler):
+    """Record the command as the last safe command."""
+
+    name = "command"
+
+    def __call__(self, ctx: StepContext) -> None:
+        if ctx.command is not None:
+            self.session.last_command = ctx.command
+            self.session.last_command_cov = ctx.command_cov
+
+
+class Session:
+    """Online use of a fitted model, one reading at a time.
+
+    Parameters
+    ----------
+    model : InteractionPrimitives
+        A fitted model.
+    monitors : iterable of SafetyMonitor
+        Checks run after prediction; any of them can halt the session.
+    lookahead : float
+        Phase offset of the command ahead of the current phase (>= 0).
+
+    Attributes
+    ----------
+    pipeline : Pipeline
+        The handlers run by :meth:`step`; add your own with ``pipeline.insert``.
+    prior : BlockPosterior
+        The model's prior over the observed weights.
+    posterior : BlockPosterior
+        The current posterior (prior conditioned on every accepted reading).
+    halted : bool
+    reason : str or None
+    """
+
+    def __init__(self, model: InteractionPrimitives, *, monitors: Iterable[Any] = (),
+                 lookahead: float = 0.0) -> None:
+        if not (isinstance(lookahead, (int, float)) and 0 <= lookahead <= 1):
+            raise ValueError(f"lookahead must be a phase offset in [0, 1], got {lookahead!r}")
+        self.model = model
+        self.monitors = list(monitors)
+        self.lookahead = float(lookahead)
+        self.prior = model.observed_prior_
+        self.pipeline = Pipeline([ValidateReading(self), EstimatePhase(self), Condition(self),
+                                  Command(self), Safety(self), Issue(self)])
+        self._prepare_command()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every reading: back to the prior, not halted, no command."""
+        self.tracker = self.model.backends_["phase"][1].start(self.model)
+        self.posterior = self.prior
+        self.halted = False
+        self.reason: str | None = None
+        self.last_t: float | None = None
+        self.last_command = np.full(self.model.n_controlled_dofs, np.nan)
+        self.last_command_cov = np.full((self.model.n_controlled_dofs,) * 2, np.nan)
+        self.last_estimate = PhaseEstimate(float("nan"), float("nan"))
+
+    def resume(self) -> None:
+        """Clear a halt; the next accepted reading issues commands again."""
+        self.halted = False
+        self.reason = None
+
+    @property
+    def responsibilities(self) -> np.ndarray:
+        """Current posterior over the mixture components, shape ``(K,)``."""
+        return self.posterior.responsibilities
+
+    def step(self, reading: Any, phase: float | None = None, t: float | None = None
+             ) -> StepResult:
+        """Process one reading of the observed agent; never raises on a bad reading.
+
+        Parameters
+        ----------
+        reading : array_like, shape (P,)
+            The observed agent's DOFs.
+        phase : float, optional
+            The reading's phase (required by the ``"known"`` estimator).
+        t : float, optional
+            Timestamp in seconds (for watchdogs; must not go backwards).
+
+        Returns
+        -------
+        StepResult
+        """
+        ctx = self.pipeline.run(StepContext(self, reading, phase, t))
+        if ctx.halted and not self.halted:
+            self.halted, self.reason = True, ctx.reason
+        if ctx.z is not None and t is not None:
+            self.last_t = t
+        if ctx.estimate is not None:
+            self.last_estimate = ctx.estimate
+        est = ctx.estimate or PhaseEstimate(float("nan"), float("nan"))
+        return StepResult(est.phase, est.std, self.last_command.copy(),
+                          self.last_command_cov.copy(), self.responsibilities, self.halted,
+                          self.reason, t)
+
+    # ----------------------------------------------------------- command maths
+    def _prepare_command(self) -> None:
+        m = self.model
+        reg = m._regression
+        q = m.n_controlled_dofs
+        n_b = m.basis_.n_basis
+        k = reg.gain.shape[0]
+        self._gain_blocks = reg.gain.reshape(k, q, n_b, -1)            # (K, Q, N, M)
+        self._resid_blocks = reg.residual_cov.reshape(k, q, n_b, q, n_b)
+        self._mean_c = reg.mean_c.reshape(k, q, n_b)
+
+    def command_at(self, phase: float) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted mean ``(Q,)`` and covariance ``(Q, Q)`` of the controlled DOFs at ``phase``.
+
+        Uses ``Phi_c A`` (shape ``(Q, M)``) instead of the full weight covariance, so a
+        command costs ``O(K Q M^2)`` rather than ``O(K Mc^3)``.
+        """
+        m = self.model
+        phi = m.basis_(np.array([phase]))[0]
+        post = self.posterior
+        reg = m._regression
+        proj = phi @ self._gain_blocks                                 # (K, Q, M)
+        means = self._mean_c @ phi + np.einsum("kqm,km->kq", proj, post.means - reg.mean_o)
+        covs = np.einsum("n,kpnqm,m->kpq", phi, self._resid_blocks, phi)
+        covs = covs + proj @ post.covs @ proj.transpose(0, 2, 1)
+        resp = post.responsibilities
+        if m.prediction == "hard" or resp.shape[0] == 1:
+            best = int(np.argmax(resp))
+            return means[best], covs[best]
+        mean = resp @ means
+        dev = means - mean
+        cov = np.einsum("k,kpq->pq", resp, covs + dev[:, :, None] * dev[:, None, :])
+        return mean, cov
+
+    def predict(self, at: Any = None) -> Prediction:
+        """Prediction of the controlled agents from everything observed so far."""
+        return self.model.predict_from(self.posterior, at, phase=self.last_estimate.phase)
+
+    # -------------------------------------------------------- thesis names (§4.4.4)
+    def assign_cluster(self, observed_rows: Any, phases: Any = None) -> int:
+        """Condition on a prefix and return the most probable component (Algorithm 2)."""
+        self._start_from(observed_rows, phases)
+        return int(np.argmax(self.responsibilities))
+
+    def predict_till_phase(self, observed_rows: Any, phases: Any = None,
+                           n_samples: int = 100) -> tuple[np.ndarray, float]:
+        """Condition on a prefix; return the controlled trajectory up to its phase.
+
+        Returns
+        -------
+        trajectory : ndarray, shape (n_samples, Q)
+            Predicted mean of the controlled DOFs at ``n_samples`` phases in
+            ``[0, current phase]``, to bring the robot in step with the observed agent.
+        phase : float
+            The current phase.
+        """
+        self._start_from(observed_rows, phases)
+        phase = self.last_estimate.phase
+        pred = self.predict(np.linspace(0.0, phase, n_samples))
+        return pred.mean, phase
+
+    def predict_at_phase(self, phase: float | None, reading: Any) -> np.ndarray:
+        """One online step; return the command (the thesis's ``predict_at_phase``)."""
+        return self.step(reading, phase=phase).command
+
+    def _start_from(self, observed_rows: Any, phases: Any) -> None:
+        self.reset()
+        posterior, ph = self.model._condition(observed_rows, phases)
+        self.posterior = posterior
+        if ph.size:
+            self.tracker.batch(np.atleast_2d(observed_rows), ph)
+            self.last_estimate = PhaseEstimate(float(ph[-1]), 0.0)

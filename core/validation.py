@@ -1,0 +1,79 @@
+"""Validation helpers shared by the public API; each raises with an exact message."""
+
+from __future__ import annotations
+
+import numbers
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "as_finite_array",
+    "check_int",
+    "check_positive_float",
+    "as_generator",
+]
+
+
+def as_finite_array(value: Any, name: str, *, ndim: int, columns: int | None = None,
+                    what: str = "") -> np.ndarray:
+    """Return ``value`` as a new float64 array after checking its shape and finiteness.
+
+    Parameters
+    ----------
+    value : array_like
+        The user's input; never modified.
+    name : str
+        The argument's name, used in messages (``"observed_rows"``).
+    ndim : int
+        Required number of dimensions.
+    columns : int, optional
+        Required size of the last axis.
+    what : str
+        Extra context for the column message, e.g. ``" (agent 'leader')"``.
+
+    Returns
+    -------
+    ndarray
+        A float64 copy of ``value``.
+    """
+    try:
+        arr = np.array(value, dtype=np.float64, copy=True)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a numeric array, got {type(value).__name__}") from exc
+    if arr.ndim != ndim:
+        shape = "(n,)" if ndim == 1 else "(n, m)" if ndim == 2 else f"{ndim}-D"
+        raise ValueError(f"expected {name} of shape {shape}, got an array of shape {arr.shape}")
+    if columns is not None and arr.shape[-1] != columns:
+        noun = "values" if ndim == 1 else "columns"
+        raise ValueError(f"expected {name} with {columns} {noun}{what}, got {arr.shape[-1]}")
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        where = ", ".join(str(int(i)) for i in bad)
+        raise ValueError(f"{name} contains a non-finite value (NaN or inf) at index [{where}]")
+    return arr
+
+
+def check_int(value: Any, name: str, *, minimum: int) -> int:
+    """Return ``value`` as an ``int`` if it is an integer ``>= minimum``, else raise."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def check_positive_float(value: Any, name: str, *, allow_zero: bool = False) -> float:
+    """Return ``value`` as a finite ``float`` that is positive (or zero if allowed)."""
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and np.isfinite(value)
+    if not ok or value < 0 or (value == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{name} must be a finite number {bound}, got {value!r}")
+    return float(value)
+
+
+def as_generator(rng: Any) -> np.random.Generator:
+    """Return a ``numpy.random.Generator`` from a Generator, an int seed or ``None``."""
+    if isinstance(rng, np.random.Generator):
+        return rng
+    if rng is None or (isinstance(rng, numbers.Integral) and not isinstance(rng, bool)):
+        return np.random.default_rng(rng)
+    raise ValueError(f"rng must be a numpy.random.Generator, an int seed or None, got {rng!r}")

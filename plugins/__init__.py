@@ -1,0 +1,1 @@
+"""Built-in backends of mixip, each registered through the ``mixip`` entry-point group."""

@@ -1,0 +1,121 @@
+"""Gaussian and Von-Mises basis functions (thesis §3.1.1, eq. 3.12 and 3.13)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from mixip.hookspecs import hookimpl
+from mixip.validation import check_int, check_positive_float
+
+__all__ = ["GaussianBasis", "VonMisesBasis"]
+
+
+def _phases(phases: Any) -> np.ndarray:
+    arr = np.asarray(phases, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = arr[None]
+    if arr.ndim != 1:
+        raise ValueError(f"expected phases of shape (n,), got an array of shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("phases contain NaN or inf (expected finite numbers in [0, 1])")
+    return arr
+
+
+class _Basis:
+    """Shared parts: centres, width and the optional normalisation of each row."""
+
+    def __init__(self, n_basis: int, width: float | None, normalize: bool) -> None:
+        self.n_basis = check_int(n_basis, "n_basis", minimum=2)
+        self.width = None if width is None else check_positive_float(width, "width")
+        self.normalize = bool(normalize)
+
+    def params(self) -> dict[str, Any]:
+        """Keyword arguments that rebuild this basis."""
+        return {"n_basis": self.n_basis, "width": self.width, "normalize": self.normalize}
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(n_basis={self.n_basis}, h={self.h:.3g}, " \
+               f"normalize={self.normalize})"
+
+    def _raw(self, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def __call__(self, phases: Any) -> np.ndarray:
+        """Design matrix, shape ``(n_phases, n_basis)``."""
+        b, _ = self._raw(_phases(phases))
+        if self.normalize:
+            b = b / b.sum(axis=1, keepdims=True)
+        return b
+
+    def derivative(self, phases: Any) -> np.ndarray:
+        """Derivative of the design matrix with respect to the phase, ``(n_phases, n_basis)``."""
+        b, db = self._raw(_phases(phases))
+        if not self.normalize:
+            return db
+        s = b.sum(axis=1, keepdims=True)
+        return db / s - b * db.sum(axis=1, keepdims=True) / s**2
+
+
+class GaussianBasis(_Basis):
+    """Gaussian basis functions ``b_i(tau) = exp(-(tau - c_i)^2 / (2 h))`` (eq. 3.12).
+
+    Parameters
+    ----------
+    n_basis : int
+        Number of functions ``N`` (>= 2); centres ``c_i`` evenly spaced on [0, 1].
+    width : float, optional
+        The width ``h`` (a variance, in phase units squared). Default: the squared centre
+        spacing, ``(1 / (N - 1))**2``, so neighbouring functions overlap at ``exp(-1/2)``.
+    normalize : bool
+        Divide each row by its sum (a partition of unity), as ProMPs often do.
+    """
+
+    def __init__(self, n_basis: int = 15, width: float | None = None,
+                 normalize: bool = False) -> None:
+        super().__init__(n_basis, width, normalize)
+        self.centers = np.linspace(0.0, 1.0, self.n_basis)
+        self.h = self.width if self.width is not None else (1.0 / (self.n_basis - 1)) ** 2
+
+    def _raw(self, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        diff = phases[:, None] - self.centers[None, :]
+        b = np.exp(-(diff**2) / (2.0 * self.h))  # eq. 3.12
+        return b, -diff / self.h * b
+
+
+class VonMisesBasis(_Basis):
+    """Von-Mises basis functions ``b_i(tau) = exp(cos(2 pi (tau - c_i)) / h)`` (eq. 3.13).
+
+    The functions are periodic in the phase with period 1, for rhythmic movements. Each is
+    scaled by the constant ``exp(-1 / h)`` (so its peak is 1 and small ``h`` cannot
+    overflow); the weights absorb the constant, so predictions are those of eq. 3.13.
+
+    Parameters
+    ----------
+    n_basis : int
+        Number of functions ``N`` (>= 2); centres ``c_i = i / N`` cover one period.
+    width : float, optional
+        The width ``h``. Default ``(2 pi / N)**2``: near its peak each function is a
+        Gaussian of standard deviation one centre spacing.
+    normalize : bool
+        Divide each row by its sum.
+    """
+
+    def __init__(self, n_basis: int = 15, width: float | None = None,
+                 normalize: bool = False) -> None:
+        super().__init__(n_basis, width, normalize)
+        self.centers = np.arange(self.n_basis) / self.n_basis
+        self.h = self.width if self.width is not None else (2.0 * np.pi / self.n_basis) ** 2
+
+    def _raw(self, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        angle = 2.0 * np.pi * (phases[:, None] - self.centers[None, :])
+        b = np.exp((np.cos(angle) - 1.0) / self.h)  # eq. 3.13 times exp(-1/h)
+        return b, -2.0 * np.pi * np.sin(angle) / self.h * b
+
+
+@hookimpl
+def mixip_register_bases(registry) -> None:
+    """Register the built-in bases."""
+    registry.add("gaussian", GaussianBasis, description="Gaussian bumps (eq. 3.12), strokes")
+    registry.add("vonmises", VonMisesBasis,
+                 description="Von-Mises bumps (eq. 3.13), periodic in the phase")

@@ -1,0 +1,1 @@
+"""Sensor streams and recorders for mixip (interfaces land with the sensor work)."""

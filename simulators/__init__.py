@@ -1,0 +1,1 @@
+"""Simulated scenes for mixip (interfaces land with the simulator work)."""
