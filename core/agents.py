@@ -106,7 +106,7 @@ class DemonstrationSet(Sequence):
         if n < 2:
             raise DataError(f"need at least 2 demonstrations, got {n}")
         arrays = []
-        for traj, source in zip(trajectories, self.sources):
+        for traj, source in zip(trajectories, self.sources, strict=True):
             arrays.append(self._check_one(traj, source))
         self._trajectories = tuple(arrays)
         self.labels = None if labels is None else _check_labels(labels, n)

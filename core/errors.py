@@ -32,8 +32,5 @@ class NotFittedError(MixipError, RuntimeError):
     """A model was used before :meth:`~mixip.InteractionPrimitives.fit`."""
 
 
-class UnknownPluginError(MixipError, LookupError):
-    """A backend name that no installed plugin registered."""
-
-    def __str__(self) -> str:  # LookupError would quote the message like a key
-        return str(self.args[0]) if self.args else ""
+class UnknownPluginError(MixipError, ValueError, LookupError):
+    """A backend name that no installed plugin registered (a bad parameter value)."""

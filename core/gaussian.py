@@ -56,7 +56,8 @@ def logsumexp(a: np.ndarray, axis: int = -1) -> np.ndarray:
     """``log(sum(exp(a)))`` along ``axis`` without overflow; ``-inf`` rows give ``-inf``."""
     m = np.max(a, axis=axis, keepdims=True)
     m = np.where(np.isfinite(m), m, 0.0)
-    out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
+    with np.errstate(divide="ignore"):
+        out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
     return np.squeeze(out, axis=axis)
 
 

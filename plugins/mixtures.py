@@ -66,7 +66,8 @@ class GaussianWeights:
         """Fit the mixture; ``weights`` has shape ``(n_demos, n_weights)``."""
         groups = [np.arange(len(weights))] if labels is None else [
             np.flatnonzero(labels == lab) for lab in np.unique(labels)]
-        for lab, idx in zip(np.unique(labels) if labels is not None else [None], groups):
+        for lab, idx in zip(np.unique(labels) if labels is not None else [None], groups,
+                            strict=True):
             if len(idx) < 2:
                 raise ValueError(f"task label {lab} has {len(idx)} demonstration; each task "
                                  f"needs at least 2 to estimate a covariance")
