@@ -10,6 +10,7 @@ to a phase ``tau`` in [0, 1] (thesis §3.1.2): sample ``t`` of ``n_steps`` has p
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -90,7 +91,8 @@ class DemonstrationSet(Sequence):
 
     Notes
     -----
-    Indexing returns a read-only view of one demonstration, shape ``(n_steps_i, n_dofs)``.
+    Indexing returns a read-only view of one demonstration, shape ``(n_steps_i, n_dofs)``;
+    ``labels`` is read-only too.
     """
 
     def __init__(self, trajectories: Sequence[np.ndarray], agents: Sequence[Agent], *,
@@ -112,10 +114,13 @@ class DemonstrationSet(Sequence):
         self.labels = None if labels is None else _check_labels(labels, n)
 
     def _check_one(self, traj: np.ndarray, source: str) -> np.ndarray:
+        if np.iscomplexobj(traj):
+            raise DataError(f"{source}: complex values (expected real numbers)")
         try:
             arr = np.array(traj, dtype=np.float64, copy=True)
         except (TypeError, ValueError) as exc:
-            raise DataError(f"{source}: not a numeric array ({exc})") from exc
+            raise DataError(f"{source}: not a numeric array of shape (n_steps, "
+                            f"{self.n_dofs}) ({exc})") from exc
         if arr.ndim == 1 and self.n_dofs == 1:
             arr = arr[:, None]
         if arr.ndim != 2:
@@ -125,14 +130,16 @@ class DemonstrationSet(Sequence):
             raise DataError(f"{source} has {arr.shape[1]} columns, but the agents "
                             f"{describe_agents(self.agents)} need {self.n_dofs}")
         if arr.shape[0] < 2:
-            raise DataError(f"{source} has {arr.shape[0]} rows; a demonstration needs >= 2")
+            noun = "row" if arr.shape[0] == 1 else "rows"
+            raise DataError(f"{source} has {arr.shape[0]} {noun}; a demonstration needs >= 2")
         bad = ~np.isfinite(arr)
         if bad.any():
             row, col = (int(i) for i in np.argwhere(bad)[0])
             raise DataError(f"{source}, row {row + 1}, column {col + 1}: value is "
                             f"{arr[row, col]} (expected a finite number)")
         arr.setflags(write=False)
-        return arr
+        # a view of a read-only array cannot be made writeable again (setflags refuses)
+        return arr.view()
 
     def __len__(self) -> int:
         return len(self._trajectories)
@@ -140,7 +147,17 @@ class DemonstrationSet(Sequence):
     def __getitem__(self, index):  # noqa: D105
         if isinstance(index, slice):
             return self.subset(range(len(self))[index])
-        return self._trajectories[index]
+        return self._trajectories[self._index(index)]
+
+    def _index(self, index: object) -> int:
+        n = len(self._trajectories)
+        if isinstance(index, bool) or not isinstance(index, numbers.Integral):
+            raise TypeError(f"demonstration index must be an integer or a slice, "
+                            f"got {index!r}")
+        if not -n <= index < n:
+            raise IndexError(f"demonstration index {index} is out of range for {n} "
+                             f"demonstrations")
+        return int(index)
 
     def __repr__(self) -> str:
         lengths = [len(t) for t in self._trajectories]
@@ -172,11 +189,11 @@ class DemonstrationSet(Sequence):
 
     def phases(self, index: int) -> np.ndarray:
         """Phases of demonstration ``index``, shape ``(n_steps_i,)`` (thesis §3.1.2)."""
-        return normalised_phases(len(self._trajectories[index]))
+        return normalised_phases(len(self._trajectories[self._index(index)]))
 
     def subset(self, indices: Iterable[int]) -> DemonstrationSet:
         """Return a new set with the demonstrations at ``indices``."""
-        idx = [int(i) for i in indices]
+        idx = [self._index(i) for i in indices]
         labels = None if self.labels is None else self.labels[idx]
         return DemonstrationSet([self._trajectories[i] for i in idx], self.agents,
                                 sources=[self.sources[i] for i in idx], labels=labels)
@@ -186,14 +203,16 @@ class DemonstrationSet(Sequence):
 
         A leading row is at rest while it differs from the first row by at most
         ``tolerance`` in every column (likewise trailing rows against the last row). At
-        least two rows are always kept.
+        least two rows are always kept. The last leading (first trailing) rest row is kept:
+        the movement starts (ends) there.
 
         Parameters
         ----------
         tolerance : float
             Largest absolute change, in data units, still counted as rest.
         """
-        if not np.isfinite(tolerance) or tolerance < 0:
+        if (isinstance(tolerance, bool) or not isinstance(tolerance, numbers.Real)
+                or not np.isfinite(tolerance) or tolerance < 0):
             raise ValueError(f"trim tolerance must be a finite number >= 0, got {tolerance!r}")
         trimmed = []
         for traj in self._trajectories:
@@ -211,7 +230,11 @@ class DemonstrationSet(Sequence):
 
 
 def _check_labels(labels: Sequence[int], n: int) -> np.ndarray:
-    arr = np.asarray(labels)
+    try:
+        arr = np.array(labels)
+    except (TypeError, ValueError):
+        raise ValueError(f"expected {n} integer labels (one per demonstration), got "
+                         f"{labels!r}") from None
     if arr.shape != (n,):
         raise ValueError(f"expected {n} labels (one per demonstration), got shape {arr.shape}")
     if arr.dtype.kind not in "iu":
@@ -219,4 +242,6 @@ def _check_labels(labels: Sequence[int], n: int) -> np.ndarray:
             arr = arr.astype(np.int64)
         else:
             raise ValueError(f"labels must be integers, got dtype {arr.dtype}")
-    return arr.astype(np.int64)
+    arr = arr.astype(np.int64)  # always a copy: the caller's labels are never aliased
+    arr.setflags(write=False)
+    return arr

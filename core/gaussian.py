@@ -136,18 +136,18 @@ class BlockPosterior:
         p = self.n_dofs
         n = m // p
         cross = phi @ self.covs.reshape(k, p, n, m)               # H Sigma, (K, P, M)
-        innov_cov = cross.reshape(k, p, p, n) @ phi                # H Sigma H^T, (K, P, P)
-        innov_cov[:, range(p), range(p)] += alpha                  # + alpha I  (eq. 3.19)
+        innov_cov = cross.reshape(k, p, p, n) @ phi + alpha * np.eye(p)  # eq. 3.19 inverse
         resid = z - self.means.reshape(k, p, n) @ phi              # z - H mu,  (K, P)
         chol = np.linalg.cholesky(innov_cov)
-        sol = np.linalg.solve(chol, np.concatenate([cross, resid[:, :, None]], axis=2))
-        v, u = sol[:, :, :m], sol[:, :, m]                          # L^-1 H Sigma, L^-1 r
-        means = self.means + np.einsum("kpm,kp->km", v, u)         # eq. 3.17
-        vt = v.transpose(0, 2, 1)
-        covs = self.covs - vt @ v                                  # eq. 3.18, symmetric form
-        covs = 0.5 * (covs + covs.transpose(0, 2, 1))
+        chol_inv = np.linalg.inv(chol)                             # P x P, cheap
+        v = chol_inv @ cross                                       # L^-1 H Sigma, (K, P, M)
+        u = (chol_inv @ resid[:, :, None])[:, :, 0]                # L^-1 r, (K, P)
+        means = self.means + (u[:, None, :] @ v)[:, 0, :]          # eq. 3.17
+        covs = np.empty_like(self.covs)
+        for c in range(k):                                         # eq. 3.18 as Sigma - V^T V;
+            covs[c] = self.covs[c] - v[c].T @ v[c]                 # V^T V is exactly symmetric
         logdet = 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
-        loglik = -0.5 * (np.einsum("kp,kp->k", u, u) + logdet + p * LOG_2PI)
+        loglik = -0.5 * (np.sum(u * u, axis=1) + logdet + p * LOG_2PI)
         return BlockPosterior(means, covs, self.log_weights + loglik, p, self.n_steps + 1)
 
     def condition_batch(self, phis: np.ndarray, readings: np.ndarray,
@@ -298,13 +298,16 @@ def trajectory_moments(phis: np.ndarray, means: np.ndarray, covs: np.ndarray, n_
     k = means.shape[0]
     n_b = phis.shape[1]
     mean = np.einsum("tn,kdn->ktd", phis, means.reshape(k, n_dofs, n_b))
-    blocks = covs.reshape(k, n_dofs, n_b, n_dofs, n_b)
+    n_t = phis.shape[0]
+    # right factor: (K, D N D, N) @ (N, T) -> Sigma[p, n, q, :] phi_t, shape (K, D, N, D, T)
+    right = (covs.reshape(k, n_dofs * n_b * n_dofs, n_b) @ phis.T).reshape(
+        k, n_dofs, n_b, n_dofs, n_t)
     if joint:
-        cov = np.einsum("tn,kpnqm,sm->ktpsq", phis, blocks, phis, optimize=True)
-        size = phis.shape[0] * n_dofs
+        cov = np.einsum("tn,kpnqs->ktpsq", phis, right, optimize=True)
+        size = n_t * n_dofs
         cov = cov.reshape(k, size, size)
     else:
-        cov = np.einsum("tn,kpnqm,tm->ktpq", phis, blocks, phis, optimize=True)
+        cov = np.einsum("tn,kpnqt->ktpq", phis, right, optimize=True)
     return mean, cov
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 import re
 from collections.abc import Sequence
 from pathlib import Path
@@ -9,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from .agents import Agent, DemonstrationSet, check_agents
+from .agents import Agent, DemonstrationSet, check_agents, describe_agents
 from .errors import DataError
 
 __all__ = ["load_demonstrations", "read_demonstration_file"]
@@ -17,8 +18,11 @@ __all__ = ["load_demonstrations", "read_demonstration_file"]
 _SUFFIXES = (".txt", ".csv")
 
 
-def _natural_key(path: Path) -> list:
-    return [int(tok) if tok.isdigit() else tok for tok in re.split(r"(\d+)", path.name)]
+def _natural_key(path: Path) -> tuple[list, str]:
+    # re.split with a group alternates text (even positions) and digit runs (odd positions);
+    # the full name breaks ties such as demo_1 / demo_01 so the order never depends on the OS
+    tokens = re.split(r"(\d+)", path.name)
+    return [int(tok) if i % 2 else tok for i, tok in enumerate(tokens)], path.name
 
 
 def read_demonstration_file(path: str | Path) -> np.ndarray:
@@ -27,7 +31,8 @@ def read_demonstration_file(path: str | Path) -> np.ndarray:
     Parameters
     ----------
     path : str or Path
-        The file. Blank lines and lines starting with ``#`` are skipped.
+        The file (UTF-8, with or without a byte-order mark). Blank lines and lines
+        starting with ``#`` are skipped.
 
     Returns
     -------
@@ -35,15 +40,21 @@ def read_demonstration_file(path: str | Path) -> np.ndarray:
 
     Raises
     ------
+    FileNotFoundError
+        When ``path`` does not exist.
     DataError
         Naming the file and the row of a ragged row or a value that is not a number.
     """
     path = Path(path)
     delimiter = "," if path.suffix.lower() == ".csv" else None
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError as exc:
         raise DataError(f"file '{path}' is not a text file ({exc.reason})") from exc
+    except FileNotFoundError:
+        raise FileNotFoundError(f"demonstration file '{path}' does not exist") from None
+    except OSError as exc:
+        raise DataError(f"file '{path}' cannot be read ({exc.strerror or exc})") from exc
     rows: list[list[float]] = []
     width = None
     for lineno, line in enumerate(text.splitlines(), start=1):
@@ -51,12 +62,10 @@ def read_demonstration_file(path: str | Path) -> np.ndarray:
         if not stripped or stripped.startswith("#"):
             continue
         fields = stripped.split(delimiter) if delimiter else stripped.split()
-        try:
-            values = [float(f) for f in fields]
-        except ValueError:
-            bad = next(f for f in fields if not _is_float(f))
-            raise DataError(f"file '{path}', row {lineno}: cannot read {bad.strip()!r} "
-                            f"as a number") from None
+        bad = next((i for i, f in enumerate(fields) if not _is_float(f)), None)
+        if bad is not None:
+            raise DataError(_not_a_number(path, lineno, bad, fields[bad].strip(), delimiter))
+        values = [float(f) for f in fields]
         if width is None:
             width = len(values)
         elif len(values) != width:
@@ -76,11 +85,25 @@ def read_demonstration_file(path: str | Path) -> np.ndarray:
 
 
 def _is_float(field: str) -> bool:
+    if "_" in field:  # float() accepts "1_000"; a data file never means that
+        return False
     try:
         float(field)
     except ValueError:
         return False
     return True
+
+
+def _not_a_number(path: Path, lineno: int, col: int, field: str, delimiter: str | None) -> str:
+    where = f"file '{path}', row {lineno}, column {col + 1}"
+    if not field:
+        return f"{where}: empty value (expected a number; a trailing or doubled comma?)"
+    hint = ""
+    if delimiter is None and "," in field:
+        hint = " (.txt files are whitespace separated; name comma separated files .csv)"
+    elif delimiter is not None and (";" in field or "\t" in field):
+        hint = " (.csv files are comma separated)"
+    return f"{where}: cannot read {field!r} as a number{hint}"
 
 
 def _data_line_numbers(text: str) -> list[int]:
@@ -102,6 +125,12 @@ def _files_in(folder: Path, prefix: str | None, start_index: int,
         return files
     if count is None:
         raise ValueError("count is required with prefix (the number of numbered files)")
+    if isinstance(count, bool) or not isinstance(count, numbers.Integral) or count < 1:
+        raise ValueError(f"count must be an integer >= 1 (the number of numbered files), "
+                         f"got {count!r}")
+    if (isinstance(start_index, bool) or not isinstance(start_index, numbers.Integral)
+            or start_index < 0):
+        raise ValueError(f"start_index must be an integer >= 0, got {start_index!r}")
     files = []
     for index in range(start_index, start_index + count):
         candidates = [folder / f"{prefix}{index}{s}" for s in _SUFFIXES]
@@ -151,23 +180,42 @@ def load_demonstrations(source: str | Path | Sequence[Any] | DemonstrationSet,
     DataError
         A missing or empty folder, a ragged row, NaN/inf, a column count that does not match
         the agents, or fewer than two demonstrations; the message names the file and row.
+    ValueError
+        Invalid agents, labels, ``prefix``/``start_index``/``count`` or ``trim_rest``.
     """
     agents = check_agents(agents)
+    is_folder = isinstance(source, (str, Path))
+    if not is_folder and (prefix is not None or count is not None):
+        raise ValueError("prefix and count name numbered files; they need a folder as source")
+    if is_folder and prefix is None and count is not None:
+        raise ValueError("count is only used with prefix (the numbered files' name)")
     if isinstance(source, DemonstrationSet):
+        if tuple(source.agents) != agents:
+            raise DataError(f"the DemonstrationSet has the agents "
+                            f"{describe_agents(source.agents)}, expected "
+                            f"{describe_agents(agents)}")
         demos = source
-    elif isinstance(source, (str, Path)):
-        files = _files_in(Path(source), prefix, start_index, count)
+        if labels is not None:
+            demos = DemonstrationSet(list(source), agents, sources=source.sources,
+                                     labels=labels)
+    elif is_folder:
+        folder = Path(source).expanduser()
+        files = _files_in(folder, prefix, start_index, count)
+        if len(files) < 2:
+            raise DataError(f"need at least 2 demonstrations, got {len(files)} "
+                            f"(file '{files[0].name}' in '{folder}')")
         demos = DemonstrationSet([read_demonstration_file(f) for f in files], agents,
                                  sources=[f"file '{f}'" for f in files], labels=labels)
     else:
+        if isinstance(source, np.ndarray) and source.ndim == 2:
+            raise DataError(f"got one array of shape {source.shape}; pass a list of "
+                            f"demonstrations, each of shape (n_steps, n_dofs)")
         try:
             items = list(source)
         except TypeError:
             raise DataError(f"source must be a folder or a list of arrays, got "
                             f"{type(source).__name__}") from None
         demos = DemonstrationSet(items, agents, labels=labels)
-    if tuple(demos.agents) != agents:
-        raise DataError("the DemonstrationSet was built for other agents")
     if trim_rest is not None:
         demos = demos.trim_rest(trim_rest)
     return demos

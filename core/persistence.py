@@ -3,24 +3,31 @@
 File layout (schema ``mixip-model`` version 1): an uncompressed ``.npz`` archive holding
 ``__mixip__`` (the UTF-8 JSON metadata as a uint8 array), ``weights`` (training weights),
 ``residual_var``, ``mixture_weights``, ``mixture_means`` and ``mixture_covariances``.
-Loading uses ``numpy.load(allow_pickle=False)``.
+The metadata holds the agents, the backends (registered name and full parameters), the
+scalar settings, ``observation_noise_`` and (optional) ``constructor_params``: the
+``*_params`` and ``random_state`` as given, so a loaded model's ``get_params()`` equals the
+saved one's. Loading uses ``numpy.load(allow_pickle=False)`` and checks every array's
+dtype, shape and finiteness.
 """
 
 from __future__ import annotations
 
 import io
 import json
+import numbers
 import os
-import tempfile
+import secrets
 import zipfile
+import zlib
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .agents import Agent
-from .errors import ModelFileError
+from .agents import Agent, check_agents
+from .errors import ModelFileError, UnknownPluginError
 from .interfaces import WeightMixture
+from .validation import check_int, check_positive_float
 
 if TYPE_CHECKING:
     from .model import InteractionPrimitives
@@ -32,6 +39,9 @@ SCHEMA_VERSION = 1
 _META = "__mixip__"
 _ARRAYS = ("weights", "residual_var", "mixture_weights", "mixture_means",
            "mixture_covariances")
+_KINDS = ("basis", "mixture", "phase", "strategy")
+_ZIP_MAGIC = b"PK\x03\x04"
+_NPY_MAGIC = b"\x93NUMPY"
 
 
 def _is_model_file(path: Path) -> bool:
@@ -40,6 +50,30 @@ def _is_model_file(path: Path) -> bool:
             return f"{_META}.npy" in zf.namelist()
     except (zipfile.BadZipFile, OSError):
         return False
+
+
+def _json_default(obj: Any) -> Any:
+    """Turn numpy scalars and arrays (legal parameter values) into JSON values."""
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"{type(obj).__name__} {obj!r} is not JSON serialisable")
+
+
+def _constructor_params(model: InteractionPrimitives,
+                        backends: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The ``*_params`` and ``random_state`` as the user gave them (see ``get_params``)."""
+    params: dict[str, Any] = {}
+    for kind in _KINDS:
+        if isinstance(getattr(model, kind), str):
+            params[f"{kind}_params"] = getattr(model, f"{kind}_params")
+        else:  # an object was given: rebuild it through its registered name and params
+            params[f"{kind}_params"] = backends[kind]["params"]
+    seed = model.random_state
+    is_seed = isinstance(seed, numbers.Integral) and not isinstance(seed, bool)
+    params["random_state"] = int(seed) if is_seed else None  # a Generator is not saved
+    return params
 
 
 def save_model(model: InteractionPrimitives, path: str | Path, *,
@@ -58,10 +92,16 @@ def save_model(model: InteractionPrimitives, path: str | Path, *,
 
     Raises
     ------
+    NotFittedError
+        When the model is not fitted.
     FileExistsError
-        When ``path`` exists and ``overwrite`` is false, or it is not a mixip model file.
+        When ``path`` exists and ``overwrite`` is false, is a folder, or is not a mixip
+        model file.
+    FileNotFoundError
+        When the folder of ``path`` does not exist.
     ValueError
-        When a backend was given as an unregistered object (it could not be rebuilt).
+        When a backend was given as an unregistered object (it could not be rebuilt), or
+        its parameters cannot be written as JSON.
     """
     model._check_fitted("save")
     path = Path(path)
@@ -73,6 +113,10 @@ def save_model(model: InteractionPrimitives, path: str | Path, *,
                                   f"file")
         if not overwrite:
             raise FileExistsError(f"'{path}' already exists; pass overwrite=True to replace it")
+    folder = path.parent
+    if not folder.is_dir():
+        raise FileNotFoundError(f"cannot save the model to '{path}': folder '{folder}' "
+                                f"does not exist")
     backends = {}
     for kind, (name, obj) in model.backends_.items():
         if not name:
@@ -90,58 +134,128 @@ def save_model(model: InteractionPrimitives, path: str | Path, *,
         "ridge": model.ridge,
         "prediction": model.prediction,
         "n_basis": model.n_basis,
+        "constructor_params": _constructor_params(model, backends),
     }
+    try:
+        text = json.dumps(meta, default=_json_default, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"cannot save the model: its parameters cannot be written as JSON "
+                         f"({exc})") from exc
     arrays = {
-        _META: np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
+        _META: np.frombuffer(text.encode(), dtype=np.uint8),
         "weights": model.weights_, "residual_var": model.residual_var_,
         "mixture_weights": model.mixture_.weights, "mixture_means": model.mixture_.means,
         "mixture_covariances": model.mixture_.covariances,
     }
     buf = io.BytesIO()
     np.savez(buf, **arrays)
-    folder = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=folder)
+    # write next to the destination, then rename: a crash never leaves half a model file.
+    # open(..., "xb") (not mkstemp) so the file gets the usual permissions (umask), not 0600
+    tmp = folder / f".{path.name}.{secrets.token_hex(6)}.tmp"
     try:
-        with os.fdopen(fd, "wb") as fh:
+        with open(tmp, "xb") as fh:
             fh.write(buf.getvalue())
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
+
+
+def _open_error(path: Path, exc: Exception) -> ModelFileError:
+    """The clear error for a file ``numpy.load`` cannot open as an npz archive."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(8)
+    except OSError as err:
+        return ModelFileError(f"'{path}' cannot be read as a mixip model ({err})")
+    if head.startswith(_ZIP_MAGIC):
+        return ModelFileError(f"'{path}' is truncated or corrupted (a damaged archive: "
+                              f"{exc})")
+    if not head:
+        return ModelFileError(f"'{path}' is empty (0 bytes), not a mixip model file")
+    return ModelFileError(f"'{path}' is not a mixip model file (not an .npz archive)")
 
 
 def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     if not path.exists():
         raise FileNotFoundError(f"model file '{path}' does not exist")
+    if path.is_dir():
+        raise ModelFileError(f"'{path}' is a folder, not a mixip model file")
+    damaged = (zipfile.BadZipFile, EOFError, zlib.error, NotImplementedError, RuntimeError)
     try:
-        with np.load(path, allow_pickle=False) as data:
-            names = set(data.files)
-            if _META not in names:
+        with open(path, "rb") as fh:
+            head = fh.read(len(_NPY_MAGIC))
+        if head == _NPY_MAGIC:
+            raise ModelFileError(f"'{path}' is a single .npy array, not a mixip model file "
+                                 f"(an .npz archive)")
+        try:
+            data = np.load(path, allow_pickle=False)
+        except (ValueError, *damaged) as exc:  # not an archive (numpy then tries pickle)
+            raise _open_error(path, exc) from exc
+        with data:
+            if _META not in data.files:
                 raise ModelFileError(f"'{path}' is not a mixip model file (no mixip metadata)")
-            arrays = {n: data[n] for n in names}
+            raw_meta = data[_META]
+            missing = [n for n in _ARRAYS if n not in data.files]
+            if missing:
+                raise ModelFileError(f"'{path}' is corrupted: missing arrays {missing}")
+            arrays = {n: data[n] for n in _ARRAYS}
     except ModelFileError:
         raise
-    except (zipfile.BadZipFile, EOFError) as exc:
+    except damaged as exc:
         raise ModelFileError(f"'{path}' is truncated or corrupted ({exc})") from exc
     except ValueError as exc:
-        raise ModelFileError(f"'{path}' is not a mixip model file ({exc})") from exc
+        raise ModelFileError(f"'{path}' is corrupted: an array cannot be read ({exc})") from exc
     except OSError as exc:
         raise ModelFileError(f"'{path}' cannot be read as a mixip model ({exc})") from exc
+    if not isinstance(raw_meta, np.ndarray) or raw_meta.dtype != np.uint8:
+        raise ModelFileError(f"'{path}' has corrupted metadata (expected a uint8 array "
+                             f"holding JSON)")
     try:
-        meta = json.loads(arrays.pop(_META).tobytes().decode())
+        meta = json.loads(raw_meta.tobytes().decode())
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ModelFileError(f"'{path}' has corrupted metadata ({exc})") from exc
     if not isinstance(meta, dict) or meta.get("schema") != SCHEMA:
         raise ModelFileError(f"'{path}' is not a mixip model file (schema "
-                             f"{meta.get('schema') if isinstance(meta, dict) else None!r})")
-    if not isinstance(meta.get("version"), int) or meta["version"] > SCHEMA_VERSION:
+                             f"{meta.get('schema') if isinstance(meta, dict) else None!r}, "
+                             f"expected {SCHEMA!r})")
+    version = meta.get("version")
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise ModelFileError(f"'{path}' has an invalid schema version {version!r} "
+                             f"(this mixip reads version {SCHEMA_VERSION})")
+    if version > SCHEMA_VERSION:
         raise ModelFileError(f"'{path}' was written by a newer mixip (schema version "
-                             f"{meta.get('version')}); this mixip reads version "
-                             f"{SCHEMA_VERSION}")
-    missing = [n for n in _ARRAYS if n not in arrays]
-    if missing:
-        raise ModelFileError(f"'{path}' is corrupted: missing arrays {missing}")
+                             f"{version}); this mixip reads version {SCHEMA_VERSION}")
+    for name, arr in arrays.items():
+        if not isinstance(arr, np.ndarray) or arr.dtype.kind != "f":
+            what = f"dtype {arr.dtype}" if isinstance(arr, np.ndarray) else "not an array"
+            raise ModelFileError(f"'{path}' is corrupted: array {name!r} has {what}, "
+                                 f"expected floating point")
+        if not np.all(np.isfinite(arr)):
+            raise ModelFileError(f"'{path}' is corrupted: array {name!r} holds NaN or inf")
     return meta, arrays
+
+
+def _check_shapes(path: Path, arrays: dict[str, np.ndarray], n_dofs: int,
+                  n_weights: int) -> None:
+    """Check the arrays' shapes against the agents and the basis (``None``: any size)."""
+    def fail(name: str, shape: tuple) -> ModelFileError:
+        want = ", ".join("n_demos" if e is None else str(e) for e in shape)
+        comma = "," if len(shape) == 1 else ""
+        return ModelFileError(f"'{path}' is corrupted: array {name!r} has shape "
+                              f"{arrays[name].shape}, expected ({want}{comma})")
+
+    if arrays["mixture_weights"].ndim != 1 or arrays["mixture_weights"].size < 1:
+        raise ModelFileError(f"'{path}' is corrupted: array 'mixture_weights' has shape "
+                             f"{arrays['mixture_weights'].shape}, expected (n_components,)")
+    k = arrays["mixture_weights"].shape[0]
+    expected = {"weights": (None, n_weights), "residual_var": (n_dofs,),
+                "mixture_means": (k, n_weights), "mixture_covariances": (k, n_weights, n_weights)}
+    for name, shape in expected.items():
+        got = arrays[name].shape
+        if len(got) != len(shape) or any(e is not None and e != g
+                                         for e, g in zip(shape, got, strict=True)):
+            raise fail(name, shape)
 
 
 def load_model(path: str | Path) -> InteractionPrimitives:
@@ -153,6 +267,8 @@ def load_model(path: str | Path) -> InteractionPrimitives:
         When ``path`` does not exist.
     ModelFileError
         When the file is truncated, corrupted, not a mixip model, or from a newer schema.
+    UnknownPluginError
+        When a backend the model needs is not installed.
     """
     from .model import InteractionPrimitives
     from .registry import default_registries
@@ -160,36 +276,49 @@ def load_model(path: str | Path) -> InteractionPrimitives:
     path = Path(path)
     meta, arrays = _read(path)
     try:
-        agents = tuple(Agent(str(n), int(d)) for n, d in meta["agents"])
+        agents = check_agents(Agent(str(n), int(d)) for n, d in meta["agents"])
         backends = meta["backends"]
         regs = default_registries()
-        built = {kind: (spec["name"], getattr(regs, kind).create(spec["name"],
-                                                                 **spec["params"]))
-                 for kind, spec in backends.items()}
+        built = {}
+        for kind in _KINDS:
+            name, params = backends[kind]["name"], backends[kind]["params"]
+            if not isinstance(name, str) or not isinstance(params, dict):
+                raise ModelFileError(f"'{path}' is corrupted: invalid {kind} backend "
+                                     f"{backends[kind]!r}")
+            try:
+                built[kind] = (name, getattr(regs, kind).create(name, **params))
+            except UnknownPluginError as exc:
+                raise UnknownPluginError(f"'{path}' needs the {kind} {name!r}, which no "
+                                         f"installed plugin provides: {exc}") from exc
+        ctor = meta.get("constructor_params")
+        if ctor is None:  # files written before constructor_params was stored
+            ctor = {f"{kind}_params": backends[kind]["params"] for kind in _KINDS}
+        noise = meta["observation_noise"]
         model = InteractionPrimitives(
             observed=meta["observed"], basis=backends["basis"]["name"],
-            n_basis=int(meta["n_basis"]), mixture=backends["mixture"]["name"],
-            phase=backends["phase"]["name"], strategy=backends["strategy"]["name"],
-            observation_noise=meta["observation_noise"], ridge=float(meta["ridge"]),
+            n_basis=check_int(meta["n_basis"], "n_basis", minimum=2),
+            mixture=backends["mixture"]["name"], phase=backends["phase"]["name"],
+            strategy=backends["strategy"]["name"],
+            observation_noise=None if noise is None else check_positive_float(
+                noise, "observation_noise"),
+            ridge=check_positive_float(meta["ridge"], "ridge", allow_zero=True),
             prediction=meta["prediction"],
-            basis_params=backends["basis"]["params"],
-            mixture_params=backends["mixture"]["params"],
-            phase_params=backends["phase"]["params"],
-            strategy_params=backends["strategy"]["params"])
+            basis_params=ctor["basis_params"], mixture_params=ctor["mixture_params"],
+            phase_params=ctor["phase_params"], strategy_params=ctor["strategy_params"],
+            random_state=ctor.get("random_state"))
+        if model.prediction not in ("soft", "hard"):
+            raise ValueError(f"prediction must be 'soft' or 'hard', got {model.prediction!r}")
+        alpha = check_positive_float(meta["observation_noise_"], "observation_noise_")
+        n_dofs = sum(a.dofs for a in agents)
+        _check_shapes(path, arrays, n_dofs, n_dofs * built["basis"][1].n_basis)
         mixture = WeightMixture(arrays["mixture_weights"], arrays["mixture_means"],
                                 arrays["mixture_covariances"])
-        n_weights = sum(a.dofs for a in agents) * built["basis"][1].n_basis
-        for name in ("weights", "mixture_means"):
-            if arrays[name].ndim != 2 or arrays[name].shape[1] != n_weights:
-                raise ModelFileError(f"'{path}' is corrupted: array {name!r} has shape "
-                                     f"{arrays[name].shape}, expected (*, {n_weights})")
         links = built["strategy"][1].plan(tuple(a.name for a in agents), meta["observed"])
         model._set_fitted(agents, built, links, arrays["weights"], arrays["residual_var"],
                           mixture)
-    except ModelFileError:
+    except (ModelFileError, UnknownPluginError):
         raise
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
         raise ModelFileError(f"'{path}' is corrupted: {type(exc).__name__}: {exc}") from exc
-    if meta.get("observation_noise") is None:
-        model.observation_noise_ = float(meta["observation_noise_"])
+    model.observation_noise_ = alpha  # the value the saved model used, exactly
     return model

@@ -354,7 +354,7 @@ class Session:
         n_b = m.basis_.n_basis
         k = reg.gain.shape[0]
         self._gain_blocks = reg.gain.reshape(k, q, n_b, -1)            # (K, Q, N, M)
-        self._resid_blocks = reg.residual_cov.reshape(k, q, n_b, q, n_b)
+        self._resid_flat = reg.residual_cov.reshape(k, q * n_b * q, n_b)
         self._mean_c = reg.mean_c.reshape(k, q, n_b)
 
     def command_at(self, phase: float) -> tuple[np.ndarray, np.ndarray]:
@@ -369,7 +369,9 @@ class Session:
         reg = m._regression
         proj = phi @ self._gain_blocks                                 # (K, Q, M)
         means = self._mean_c @ phi + np.einsum("kqm,km->kq", proj, post.means - reg.mean_o)
-        covs = np.einsum("n,kpnqm,m->kpq", phi, self._resid_blocks, phi)
+        k, q, n_b = self._mean_c.shape
+        half = (self._resid_flat @ phi).reshape(k, q, n_b, q)          # S[p, n, q, :] phi
+        covs = half.transpose(0, 1, 3, 2) @ phi                        # phi^T S_pq phi
         covs = covs + proj @ post.covs @ proj.transpose(0, 2, 1)
         resp = post.responsibilities
         if m.prediction == "hard" or resp.shape[0] == 1:

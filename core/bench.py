@@ -1,0 +1,226 @@
+"""Benchmarks behind ``mixip bench`` (DESIGN §4), each beside a same-run baseline.
+
+Every timing is the median over repeated runs; the baseline is the same operation written
+as plain dense numpy (dense ``H`` over the full weight vector, explicit inverse), measured
+in the same run, so the ratio is meaningful on a noisy shared machine.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .datasets import synthetic_handover
+from .evaluation import score_held_out
+from .model import InteractionPrimitives
+
+__all__ = ["BenchRow", "run_benchmarks", "format_table", "median_time"]
+
+
+@dataclass(frozen=True)
+class BenchRow:
+    """One line of the benchmark table."""
+
+    case: str
+    value: float
+    unit: str
+    baseline: float | None = None
+    target: str = ""
+
+    @property
+    def ratio(self) -> float | None:
+        """``baseline / value`` (how many times faster than the baseline)."""
+        if self.baseline is None or self.value == 0:
+            return None
+        return self.baseline / self.value
+
+    def as_dict(self) -> dict:
+        """JSON-friendly form, with the ratio."""
+        return {**asdict(self), "ratio": self.ratio}
+
+
+def median_time(fn: Callable[[], object], *, repeats: int = 7, min_time: float = 0.05) -> float:
+    """Median seconds per call of ``fn`` over ``repeats`` runs of an auto-sized loop."""
+    number = 1
+    while True:
+        t0 = time.perf_counter()
+        for _ in range(number):
+            fn()
+        if time.perf_counter() - t0 >= min_time / 5 or number >= 1 << 20:
+            break
+        number *= 2
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(number):
+            fn()
+        samples.append((time.perf_counter() - t0) / number)
+    return float(np.median(samples))
+
+
+def _dense_sequential(mu: np.ndarray, cov: np.ndarray, h: np.ndarray, z: np.ndarray,
+                      alpha: float) -> tuple[np.ndarray, np.ndarray]:
+    """Textbook Kalman update on the full weight vector with a dense H and an inverse."""
+    s = h @ cov @ h.T + alpha * np.eye(h.shape[0])
+    k = cov @ h.T @ np.linalg.inv(s)
+    return mu + k @ (z - h @ mu), cov - k @ h @ cov
+
+
+def _dense_h(model: InteractionPrimitives, phis: np.ndarray) -> np.ndarray:
+    n_b = phis.shape[1]
+    n_all = len(model.dof_names_) * n_b
+    rows = []
+    for phi in phis:
+        block = np.zeros((model.n_observed_dofs, n_all))
+        for j, d in enumerate(model.observed_dofs_):
+            block[j, d * n_b:(d + 1) * n_b] = phi
+        rows.append(block)
+    return np.vstack(rows)
+
+
+def _update_rows(data, n_basis: int, repeats: int) -> list[BenchRow]:
+    train = data.demonstrations(range(40))
+    model = InteractionPrimitives(observed="leader", n_basis=n_basis).fit(train)
+    traj = data.trajectories[45]
+    phi = model.basis_(np.array([0.4]))
+    z = traj[len(traj) * 2 // 5, :6]
+    prior = model.observed_prior_
+    alpha = model.observation_noise_
+    mu, cov = model.mixture_.means[0], model.mixture_.covariances[0]
+    h = _dense_h(model, phi)
+    ours = median_time(lambda: prior.condition_reading(phi[0], z, alpha), repeats=repeats)
+    dense = median_time(lambda: _dense_sequential(mu, cov, h, z, alpha), repeats=repeats)
+    session = model.session()
+    phases = np.linspace(0, 1, len(traj))
+    state = {"i": 0}
+
+    def one_step():
+        i = state["i"] % len(traj)
+        if i == 0:
+            session.reset()
+        session.step(traj[i, :6], phase=phases[i])
+        state["i"] += 1
+
+    step = median_time(one_step, repeats=repeats)
+    n_w = 12 * n_basis
+    return [
+        BenchRow(f"sequential update, 12 DOF x {n_basis} bases ({n_w} weights)", ours * 1e6,
+                 "us", dense * 1e6, "<= 50 us, >= 2x dense" if n_basis == 15 else ""),
+        BenchRow(f"  as rate ({n_basis} bases)", 1.0 / ours, "Hz"),
+        BenchRow(f"session.step (validate+condition+command), {n_basis} bases", step * 1e6,
+                 "us", None, ""),
+    ]
+
+
+def _batch_rows(data, repeats: int) -> list[BenchRow]:
+    model = InteractionPrimitives(observed="leader", n_basis=15).fit(data.demonstrations(
+        range(40)))
+    traj = data.trajectories[46]
+    phases = np.linspace(0, 1, len(traj))[:100]
+    rows = traj[:100, :6]
+    phis = model.basis_(phases)
+    prior = model.observed_prior_
+    alpha = model.observation_noise_
+    mu, cov = model.mixture_.means[0], model.mixture_.covariances[0]
+    h = _dense_h(model, phis)
+    ours = median_time(lambda: model.predict_from(prior.condition_batch(phis, rows, alpha)),
+                       repeats=repeats)
+    dense = median_time(lambda: _dense_sequential(mu, cov, h, rows.ravel(), alpha),
+                        repeats=repeats)
+    return [BenchRow("batch conditioning + prediction, 100 readings", ours * 1e3, "ms",
+                     dense * 1e3, "<= 2 ms")]
+
+
+def _dense_fit(demos, n_basis: int) -> None:
+    """Per-demonstration, per-DOF least squares with pinv and a sample covariance."""
+    model = InteractionPrimitives(observed="leader", n_basis=n_basis)
+    basis = model._resolve()["basis"][1]
+    weights = []
+    for i, traj in enumerate(demos):
+        phi = basis(demos.phases(i))
+        weights.append(np.concatenate([np.linalg.pinv(phi) @ traj[:, d]
+                                       for d in range(traj.shape[1])]))
+    w = np.array(weights)
+    np.cov(w.T)
+
+
+def _fit_rows(repeats: int) -> list[BenchRow]:
+    out = []
+    for n in (40, 200):
+        demos = synthetic_handover(n, rng=5).demonstrations()
+        ours = median_time(lambda d=demos: InteractionPrimitives(
+            observed="leader", n_basis=15).fit(d), repeats=max(3, repeats // 2), min_time=0.2)
+        dense = median_time(lambda d=demos: _dense_fit(d, 15), repeats=max(3, repeats // 2),
+                            min_time=0.2)
+        out.append(BenchRow(f"fit {n} demonstrations (12 DOF x 15 bases)", ours * 1e3, "ms",
+                            dense * 1e3, "<= 500 ms" if n == 200 else ""))
+    return out
+
+
+def _import_row(repeats: int) -> BenchRow:
+    code = "import time; t = time.perf_counter(); import mixip; print(time.perf_counter() - t)"
+    times = [float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                  check=True).stdout) for _ in range(max(3, repeats // 2))]
+    return BenchRow("import mixip", float(np.median(times)) * 1e3, "ms", None, "<= 300 ms")
+
+
+def _accuracy_rows(data) -> list[BenchRow]:
+    model = InteractionPrimitives(observed="leader", n_basis=15).fit(data.demonstrations(
+        range(40)))
+    rows = []
+    for s in score_held_out(model, data.demonstrations(range(40, 50))):
+        pct = int(round(s.fraction * 100))
+        rows.append(BenchRow(f"RMSE at {pct}% observed, true phase [rad]", s.rmse, "rad",
+                             s.rmse_prior, "baseline = prior mean"))
+        rows.append(BenchRow(f"  coverage of the 95% band at {pct}%", s.coverage * 100, "%",
+                             None, "about 95 %"))
+    return rows
+
+
+def run_benchmarks(*, repeats: int = 7, quick: bool = False,
+                   progress: Callable[[str], None] | None = None) -> list[BenchRow]:
+    """Run every benchmark case and return the table rows.
+
+    Parameters
+    ----------
+    repeats : int
+        Timing repeats per case (the median is reported).
+    quick : bool
+        Fewer repeats and shorter loops (for tests and smoke runs).
+    progress : callable, optional
+        Called with a line of text before each group of cases.
+    """
+    say = progress or (lambda _msg: None)
+    if quick:
+        repeats = 3
+    data = synthetic_handover(50, rng=1)
+    rows: list[BenchRow] = []
+    for n_basis in (15, 20):
+        say(f"sequential update, {n_basis} bases")
+        rows += _update_rows(data, n_basis, repeats)
+    say("batch conditioning")
+    rows += _batch_rows(data, repeats)
+    say("fitting")
+    rows += _fit_rows(repeats)
+    say("import time")
+    rows.append(_import_row(repeats))
+    say("accuracy on 10 held-out demonstrations")
+    rows += _accuracy_rows(data)
+    return rows
+
+
+def format_table(rows: list[BenchRow]) -> str:
+    """The rows as an aligned text table."""
+    head = f"{'case':<60} {'value':>12}  {'baseline':>12}  {'ratio':>7}  target"
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        base = "" if r.baseline is None else f"{r.baseline:>10.4g} {r.unit:<1}"
+        ratio = "" if r.ratio is None else f"{r.ratio:.2f}x"
+        lines.append(f"{r.case:<60} {r.value:>9.4g} {r.unit:<3} {base:>12}  {ratio:>7}  "
+                     f"{r.target}")
+    return "\n".join(lines)

@@ -1,0 +1,122 @@
+"""``mixip demo``: the main job on the embedded synthetic handover (DESIGN §4)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from .bench import median_time
+from .datasets import synthetic_handover
+from .evaluation import score_held_out
+from .model import InteractionPrimitives
+
+__all__ = ["run_demo"]
+
+
+def run_demo(out_dir: str | Path = ".", *, plot: bool = True, seed: int = 0,
+             say: Callable[[str], None] = print) -> dict:
+    """Fit on 40 synthetic handovers, predict 10 held-out ones, report and plot.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Folder for ``mixip-demo.png`` (created if missing).
+    plot : bool
+        Write the plot (needs matplotlib).
+    seed : int
+        Seed of the synthetic data.
+    say : callable
+        Where progress and results are printed.
+
+    Returns
+    -------
+    dict
+        The figures printed: RMSE per observed fraction, prior RMSE, coverage, update rate,
+        and the plot path (or ``None``).
+    """
+    t0 = time.perf_counter()
+    say("[1/4] generating 50 synthetic handovers (leader 6 DOF -> follower 6 DOF)")
+    data = synthetic_handover(50, rng=seed)
+    train, test = data.demonstrations(range(40)), data.demonstrations(range(40, 50))
+    say("[2/4] fitting an interaction ProMP on 40 demonstrations (15 Gaussian bases per DOF)")
+    t_fit = time.perf_counter()
+    model = InteractionPrimitives(observed="leader", n_basis=15).fit(train)
+    t_fit = time.perf_counter() - t_fit
+    say(f"      fitted in {t_fit * 1e3:.1f} ms; observation noise alpha = "
+        f"{model.observation_noise_:.3g} rad^2")
+    say("[3/4] predicting the follower on 10 held-out demonstrations")
+    scores = score_held_out(model, test)
+    say(f"      {'observed':>8}  {'RMSE [rad]':>10}  {'prior RMSE':>10}  {'95% band holds':>14}")
+    for s in scores:
+        say(f"      {s.fraction:>8.0%}  {s.rmse:>10.4f}  {s.rmse_prior:>10.4f}  "
+            f"{s.coverage:>14.1%}")
+    traj = test[0]
+    phases = test.phases(0)
+    session = model.session()
+    idx = {"i": 0}
+
+    def step():
+        i = idx["i"] % len(traj)
+        if i == 0:
+            session.reset()
+        session.step(traj[i, :6], phase=phases[i])
+        idx["i"] += 1
+
+    per_step = median_time(step, repeats=5)
+    say(f"      online: {per_step * 1e6:.0f} us per reading (median) = {1 / per_step:,.0f} Hz")
+    path = None
+    if plot:
+        say("[4/4] plotting predicted vs true follower trajectories")
+        path = _plot(model, test, Path(out_dir))
+        say(f"      wrote {path}")
+    else:
+        say("[4/4] plot skipped")
+    say(f"done in {time.perf_counter() - t0:.1f} s")
+    return {"scores": [s.__dict__ for s in scores], "update_us": per_step * 1e6,
+            "fit_ms": t_fit * 1e3, "plot": None if path is None else str(path)}
+
+
+def _plot(model: InteractionPrimitives, test, out_dir: Path) -> Path:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as exc:
+        raise RuntimeError("the plot needs matplotlib: pip install 'mixip[plot]' "
+                           "(or run with --no-plot)") from exc
+    out_dir.mkdir(parents=True, exist_ok=True)
+    traj = test[0]
+    phases = test.phases(0)
+    fracs = (0.3, 0.5, 0.8)
+    dofs = (0, 1, 2)
+    fig, axes = plt.subplots(len(dofs), len(fracs), figsize=(12, 7.5), sharex=True,
+                             squeeze=False)
+    obs, ctl = model.observed_dofs_, model.controlled_dofs_
+    for col, frac in enumerate(fracs):
+        n = int(round(frac * len(traj)))
+        pred = model.predict(traj[:n, obs], phases=phases[:n], at=phases)
+        lo, hi = pred.band(z=2.0)
+        for row, d in enumerate(dofs):
+            ax = axes[row, col]
+            ax.fill_between(phases, lo[:, d], hi[:, d], color="tab:blue", alpha=0.25,
+                            label="±2σ (incl. noise)")
+            ax.plot(phases, pred.mean[:, d], color="tab:blue", label="predicted")
+            ax.plot(phases, traj[:, ctl[d]], color="k", lw=1, label="true")
+            ax.axvline(phases[n - 1], color="tab:red", ls="--", lw=1, label="observed until")
+            if row == 0:
+                ax.set_title(f"{frac:.0%} of the leader observed")
+            if col == 0:
+                ax.set_ylabel(f"{pred.dof_names[d]} [rad]")
+            if row == len(dofs) - 1:
+                ax.set_xlabel("phase")
+    axes[0, 0].legend(loc="best", fontsize=8)
+    fig.suptitle("mixip demo: follower predicted from a partial observation of the leader")
+    fig.tight_layout()
+    path = out_dir / "mixip-demo.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
