@@ -114,13 +114,16 @@ class DemonstrationSet(Sequence):
         self.labels = None if labels is None else _check_labels(labels, n)
 
     def _check_one(self, traj: np.ndarray, source: str) -> np.ndarray:
-        if np.iscomplexobj(traj):
-            raise DataError(f"{source}: complex values (expected real numbers)")
         try:
-            arr = np.array(traj, dtype=np.float64, copy=True)
+            raw = np.asarray(traj)
+            complex_values = raw.dtype.kind == "c"  # float64 would drop the imaginary part
+            if not complex_values:
+                arr = np.array(raw, dtype=np.float64, copy=True)
         except (TypeError, ValueError) as exc:
             raise DataError(f"{source}: not a numeric array of shape (n_steps, "
                             f"{self.n_dofs}) ({exc})") from exc
+        if complex_values:
+            raise DataError(f"{source}: complex values (expected real numbers)")
         if arr.ndim == 1 and self.n_dofs == 1:
             arr = arr[:, None]
         if arr.ndim != 2:

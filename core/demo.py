@@ -6,8 +6,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
-
 from .bench import median_time
 from .datasets import synthetic_handover
 from .evaluation import score_held_out

@@ -121,13 +121,17 @@ class PhaseEstimate:
 class PhaseTracker(Protocol):
     """The per-session state of a phase estimator.
 
-    ``update(reading, phase=None, t=None)`` consumes one reading of the observed agent,
-    shape ``(P,)``, and returns a :class:`PhaseEstimate`; ``batch(observed_rows, phases)``
-    returns the phases of a whole prefix, shape ``(n_steps,)``.
+    ``update(reading, phase=None, t=None, posterior=None)`` consumes one reading of the
+    observed agent, shape ``(P,)``, and returns a :class:`PhaseEstimate`; ``posterior`` is
+    the session's current :class:`~mixip.gaussian.BlockPosterior` over the observed weights
+    (before this reading), which an estimator may use for its likelihoods.
+    ``batch(observed_rows, phases)`` returns the phases of a whole prefix, shape
+    ``(n_steps,)``. An estimator that cannot proceed raises ``ValueError`` with a message;
+    the session then halts with that message as the reason.
     """
 
     def update(self, reading: np.ndarray, *, phase: float | None,  # noqa: D102
-               t: float | None) -> PhaseEstimate: ...
+               t: float | None, posterior: Any = None) -> PhaseEstimate: ...
 
     def batch(self, observed_rows: np.ndarray,  # noqa: D102
               phases: np.ndarray | None) -> np.ndarray: ...

@@ -208,7 +208,8 @@ class EstimatePhase(_Handler):
 
     def __call__(self, ctx: StepContext) -> None:
         try:
-            ctx.estimate = self.session.tracker.update(ctx.z, phase=ctx.given_phase, t=ctx.t)
+            ctx.estimate = self.session.tracker.update(ctx.z, phase=ctx.given_phase, t=ctx.t,
+                                                       posterior=self.session.posterior)
         except ValueError as exc:
             ctx.halt(str(exc))
 
@@ -266,8 +267,9 @@ class Session:
     ----------
     model : InteractionPrimitives
         A fitted model.
-    monitors : iterable of SafetyMonitor
-        Checks run after prediction; any of them can halt the session.
+    monitors : iterable of SafetyMonitor or str
+        Checks run after prediction; any of them can halt the session. A string names a
+        registered safety monitor, built with its default parameters.
     lookahead : float
         Phase offset of the command ahead of the current phase (>= 0).
 
@@ -288,7 +290,19 @@ class Session:
         if not (isinstance(lookahead, (int, float)) and 0 <= lookahead <= 1):
             raise ValueError(f"lookahead must be a phase offset in [0, 1], got {lookahead!r}")
         self.model = model
-        self.monitors = list(monitors)
+        registry = None
+        self.monitors = []
+        for monitor in monitors:
+            if isinstance(monitor, str):
+                if registry is None:
+                    from .registry import default_registries
+
+                    registry = default_registries().safety
+                monitor = registry.create(monitor)
+            if not callable(getattr(monitor, "check", None)):
+                raise ValueError(f"a safety monitor needs a check(context) method, got "
+                                 f"{monitor!r}")
+            self.monitors.append(monitor)
         self.lookahead = float(lookahead)
         self.prior = model.observed_prior_
         self.pipeline = Pipeline([ValidateReading(self), EstimatePhase(self), Condition(self),
@@ -317,8 +331,8 @@ class Session:
         """Current posterior over the mixture components, shape ``(K,)``."""
         return self.posterior.responsibilities
 
-    def step(self, reading: Any, phase: float | None = None, t: float | None = None
-             ) -> StepResult:
+    def step(self, reading: Any, phase: float | None = None, t: float | None = None,
+             **extras: Any) -> StepResult:
         """Process one reading of the observed agent; never raises on a bad reading.
 
         Parameters
@@ -329,12 +343,15 @@ class Session:
             The reading's phase (required by the ``"known"`` estimator).
         t : float, optional
             Timestamp in seconds (for watchdogs; must not go backwards).
+        **extras
+            Further inputs for user handlers and monitors (e.g. ``tool=`` for an anomaly
+            monitor), available as ``context.extras``.
 
         Returns
         -------
         StepResult
         """
-        ctx = self.pipeline.run(StepContext(self, reading, phase, t))
+        ctx = self.pipeline.run(StepContext(self, reading, phase, t, extras=dict(extras)))
         if ctx.halted and not self.halted:
             self.halted, self.reason = True, ctx.reason
         if ctx.z is not None and t is not None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
 from mixip.hookspecs import hookimpl
 from mixip.validation import check_int, check_positive_float
 

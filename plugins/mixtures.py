@@ -9,6 +9,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
 from mixip.hookspecs import hookimpl
 from mixip.interfaces import WeightMixture
 from mixip.validation import check_positive_float

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
 from mixip.hookspecs import hookimpl
 from mixip.interfaces import PhaseEstimate
 
@@ -18,7 +19,7 @@ class KnownPhaseTracker:
         self.last_phase: float | None = None
 
     def update(self, reading: np.ndarray, *, phase: float | None = None,
-               t: float | None = None) -> PhaseEstimate:
+               t: float | None = None, posterior: Any = None) -> PhaseEstimate:
         """Return the given ``phase`` clamped to [0, 1], with its velocity per reading."""
         if phase is None:
             raise ValueError("the 'known' phase estimator needs the phase of every reading: "

@@ -38,7 +38,7 @@ def test_prior_trajectory_distribution_is_phi_sigma_phi(fitted):
     at = np.linspace(0, 1, 5)
     mean, cov = fitted.trajectory_distribution(at)
     phis = fitted.basis_(at)
-    d, n = 12, fitted.basis_.n_basis
+    d = 12
     mu, sigma = fitted.mixture_.means[0], fitted.mixture_.covariances[0]
     for t, phi in enumerate(phis):
         h = np.kron(np.eye(d), phi[None])

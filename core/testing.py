@@ -1,0 +1,217 @@
+"""Conformance checks that every backend passes; plugin authors run them on theirs.
+
+Each ``check_*`` function raises ``AssertionError`` with a message naming the broken
+contract, and returns nothing when the backend conforms::
+
+    from mixip.testing import check_basis
+    check_basis(MyBasis(n_basis=10))
+
+:func:`check_registered` runs the matching check on every backend of the installed
+registries, with default parameters (used by mixip's own test-suite).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .interfaces import PhaseEstimate, WeightMixture
+
+__all__ = [
+    "check_basis",
+    "check_mixture_estimator",
+    "check_phase_estimator",
+    "check_strategy",
+    "check_safety_monitor",
+    "check_registered",
+    "small_problem",
+]
+
+
+def _require(condition: bool, message: str) -> None:
+    if not condition:
+        raise AssertionError(message)
+
+
+def check_basis(basis: Any) -> None:
+    """Check the :class:`~mixip.interfaces.Basis` contract.
+
+    ``n_basis`` is a positive int; ``basis(phases)`` returns a finite float array of shape
+    ``(n, n_basis)`` for phases in [0, 1], a length-1 result for one phase, does not
+    modify its input; ``derivative`` has the same shape and agrees with central finite
+    differences; ``params()`` is a dict of JSON-friendly values.
+    """
+    name = type(basis).__name__
+    n_b = getattr(basis, "n_basis", None)
+    _require(isinstance(n_b, (int, np.integer)) and n_b > 0,
+             f"{name}.n_basis must be a positive int, got {n_b!r}")
+    phases = np.linspace(0.0, 1.0, 37)
+    before = phases.copy()
+    phi = np.asarray(basis(phases))
+    _require(np.array_equal(phases, before), f"{name}(phases) modified its input")
+    _require(phi.shape == (37, n_b), f"{name}(phases) must have shape (37, {n_b}), "
+             f"got {phi.shape}")
+    _require(bool(np.all(np.isfinite(phi))), f"{name}(phases) returned non-finite values")
+    _require(np.asarray(basis(np.array([0.5]))).shape == (1, n_b),
+             f"{name}(one phase) must have shape (1, {n_b})")
+    _require(np.linalg.matrix_rank(phi) == n_b,
+             f"{name}: the design matrix at 37 phases is rank deficient")
+    inner = np.linspace(0.05, 0.95, 11)
+    deriv = np.asarray(basis.derivative(inner))
+    _require(deriv.shape == (11, n_b), f"{name}.derivative must have shape (11, {n_b})")
+    eps = 1e-6
+    numeric = (np.asarray(basis(inner + eps)) - np.asarray(basis(inner - eps))) / (2 * eps)
+    scale = max(1.0, float(np.abs(numeric).max()))
+    _require(bool(np.allclose(deriv, numeric, atol=1e-5 * scale)),
+             f"{name}.derivative disagrees with finite differences by "
+             f"{float(np.abs(deriv - numeric).max()):.3g}")
+    params = basis.params()
+    _require(isinstance(params, dict), f"{name}.params() must return a dict")
+    _json_friendly(params, f"{name}.params()")
+
+
+def _json_friendly(value: Any, what: str) -> None:
+    import json
+
+    try:
+        json.dumps(value)
+    except (TypeError, ValueError) as exc:
+        raise AssertionError(f"{what} must be JSON-serialisable: {exc}") from None
+
+
+def small_problem(seed: int = 0, n_demos: int = 24, n_weights: int = 12,
+                  n_clusters: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Well-separated clusters of weight vectors and their labels (for estimator checks)."""
+    rng = np.random.default_rng(seed)
+    labels = np.arange(n_demos) % n_clusters
+    centres = rng.standard_normal((n_clusters, n_weights)) * 10.0
+    weights = centres[labels] + rng.standard_normal((n_demos, n_weights))
+    return weights, labels
+
+
+def check_mixture_estimator(estimator: Any) -> None:
+    """Check the :class:`~mixip.interfaces.MixtureEstimator` contract.
+
+    ``fit(weights, labels=None, rng=...)`` returns a valid :class:`WeightMixture` of the
+    right dimension with symmetric positive definite covariances (also with fewer
+    demonstrations than weights), does not modify its inputs, is deterministic for a seeded
+    generator, and with labels returns one component per label.
+    """
+    name = type(estimator).__name__
+    weights, labels = small_problem()
+    before = weights.copy()
+    mix = estimator.fit(weights, labels=None, rng=np.random.default_rng(0))
+    _require(isinstance(mix, WeightMixture), f"{name}.fit must return a WeightMixture")
+    _require(np.array_equal(weights, before), f"{name}.fit modified its input")
+    _require(mix.means.shape[1] == weights.shape[1],
+             f"{name}: component means have {mix.means.shape[1]} dims, expected "
+             f"{weights.shape[1]}")
+    for k, cov in enumerate(mix.covariances):
+        _require(bool(np.allclose(cov, cov.T, atol=1e-12 * max(1.0, np.abs(cov).max()))),
+                 f"{name}: covariance {k} is not symmetric")
+        _require(bool(np.linalg.eigvalsh(cov).min() > 0),
+                 f"{name}: covariance {k} is not positive definite")
+    again = estimator.fit(weights, labels=None, rng=np.random.default_rng(0))
+    _require(bool(np.allclose(again.means, mix.means)),
+             f"{name}.fit is not deterministic for a seeded rng")
+    wide, _ = small_problem(n_demos=8, n_weights=30, n_clusters=1)
+    narrow = estimator.fit(wide, labels=None, rng=np.random.default_rng(1))
+    _require(bool(np.all([np.linalg.eigvalsh(c).min() > 0 for c in narrow.covariances])),
+             f"{name}: covariances must stay positive definite with fewer demonstrations "
+             f"than weights (8 x 30)")
+    supervised = estimator.fit(weights, labels=labels, rng=np.random.default_rng(0))
+    _require(supervised.n_components == 2,
+             f"{name}.fit with 2 task labels must return 2 components, got "
+             f"{supervised.n_components}")
+    _json_friendly(estimator.params(), f"{name}.params()")
+
+
+def _fitted_model(phase: Any = "known", **phase_params: Any):
+    from .datasets import synthetic_handover
+    from .model import InteractionPrimitives
+
+    demos = synthetic_handover(20, dofs=2, rng=0).demonstrations()
+    return InteractionPrimitives(observed="leader", n_basis=6, phase=phase,
+                                 phase_params=phase_params or None).fit(demos), demos
+
+
+def check_phase_estimator(estimator: Any) -> None:
+    """Check the :class:`~mixip.interfaces.PhaseEstimator` contract on a small model.
+
+    ``start(model)`` returns a tracker whose ``update`` returns a :class:`PhaseEstimate`
+    with a finite phase in [0, 1] (given the true phase, which estimators may ignore) and
+    whose ``batch`` returns one phase in [0, 1] per row; a constant signal gives no NaN.
+    """
+    name = type(estimator).__name__
+    model, demos = _fitted_model()
+    tracker = estimator.start(model)
+    traj, phases = demos[3][:, :2], demos.phases(3)
+    for reading, phase in zip(traj[:20], phases[:20], strict=True):
+        est = tracker.update(reading, phase=float(phase), t=None, posterior=None)
+        _require(isinstance(est, PhaseEstimate), f"{name} tracker.update must return a "
+                 f"PhaseEstimate, got {type(est).__name__}")
+        _require(0.0 <= est.phase <= 1.0 and np.isfinite(est.phase),
+                 f"{name}: phase {est.phase} outside [0, 1]")
+    out = np.asarray(estimator.start(model).batch(traj[:20], phases[:20]))
+    _require(out.shape == (20,), f"{name} tracker.batch must return shape (20,), got "
+             f"{out.shape}")
+    _require(bool(np.all((out >= 0) & (out <= 1))), f"{name}.batch phases outside [0, 1]")
+    flat = estimator.start(model)
+    for i in range(10):
+        est = flat.update(np.zeros(2), phase=i / 10, t=None, posterior=None)
+        _require(bool(np.isfinite(est.phase)), f"{name}: constant signal gave phase NaN")
+    _json_friendly(estimator.params(), f"{name}.params()")
+
+
+def check_strategy(strategy: Any) -> None:
+    """Check the :class:`~mixip.interfaces.Strategy` contract.
+
+    ``plan(names, observed)`` returns links whose first observed agent is ``observed`` and
+    that control every other agent exactly once.
+    """
+    name = type(strategy).__name__
+    names = ("a", "b", "c", "d")
+    links = strategy.plan(names, "b")
+    _require(bool(links) and links[0].observed == "b",
+             f"{name}.plan must start from the observed agent")
+    controlled = [c for link in links for c in link.controlled]
+    _require(sorted(controlled) == ["a", "c", "d"],
+             f"{name}.plan must control every other agent exactly once, got {controlled}")
+    _json_friendly(strategy.params(), f"{name}.params()")
+
+
+def check_safety_monitor(monitor: Any) -> None:
+    """Check the :class:`~mixip.interfaces.SafetyMonitor` contract.
+
+    ``check(context)`` returns ``None`` or a non-empty string for a normal step and never
+    raises.
+    """
+    name = type(monitor).__name__
+    model, demos = _fitted_model()
+    session = model.session(monitors=[monitor])
+    traj, phases = demos[2][:, :2], demos.phases(2)
+    for i in range(5):
+        result = session.step(traj[i], phase=float(phases[i]), t=0.01 * i)
+        _require(result.reason is None or (isinstance(result.reason, str) and result.reason),
+                 f"{name}.check must return None or a non-empty reason")
+
+
+_CHECKS = {"basis": check_basis, "mixture": check_mixture_estimator,
+           "phase": check_phase_estimator, "strategy": check_strategy}
+
+
+def check_registered(kind: str, name: str, **params: Any) -> None:
+    """Build the registered backend ``name`` of ``kind`` and run its check.
+
+    Bases are built with ``n_basis=8`` unless given. Safety monitors that need data to be
+    built are checked by their own tests.
+    """
+    from .registry import default_registries
+
+    registry = getattr(default_registries(), kind)
+    if kind == "basis":
+        params.setdefault("n_basis", 8)
+    backend = registry.create(name, **params)
+    _CHECKS.get(kind, check_safety_monitor)(backend)
+

@@ -1,0 +1,130 @@
+"""The online session: pipeline order, halting, user handlers and the thesis names."""
+
+import numpy as np
+import pytest
+
+import mixip
+
+
+def _stream(handover, i=44):
+    traj = handover[i]
+    return traj[:, :6], handover.phases(i), traj[:, 6:]
+
+
+def test_default_pipeline_order(fitted):
+    assert fitted.session().pipeline.names == [
+        "validate", "phase", "condition", "strategy", "safety", "command"]
+
+
+def test_session_matches_batch_prediction(fitted, handover):
+    rows, phases, _ = _stream(handover)
+    s = fitted.session()
+    for r, ph in zip(rows[:70], phases[:70], strict=True):
+        out = s.step(r, phase=ph)
+    batch = fitted.predict(rows[:70], phases=phases[:70], at=[phases[69]])
+    np.testing.assert_allclose(out.command, batch.mean[0], atol=1e-9)
+    np.testing.assert_allclose(out.command_cov, batch.cov[0], atol=1e-9)
+    np.testing.assert_allclose(s.predict(at=phases).mean,
+                               fitted.predict(rows[:70], phases=phases[:70], at=phases).mean,
+                               atol=1e-9)
+    assert out.phase == pytest.approx(phases[69]) and not out.halted
+
+
+def test_lookahead_commands_ahead(fitted, handover):
+    rows, phases, _ = _stream(handover)
+    s = fitted.session(lookahead=0.1)
+    out = s.step(rows[10], phase=phases[10])
+    np.testing.assert_allclose(out.command, s.command_at(phases[10] + 0.1)[0])
+    with pytest.raises(ValueError, match=r"lookahead must be a phase offset in \[0, 1\]"):
+        fitted.session(lookahead=-1)
+
+
+@pytest.mark.parametrize(("reading", "kwargs", "reason"), [
+    (np.zeros(5), {"phase": 0.1}, r"expected a reading with 6 values \(agent 'leader'\), "
+                                  r"got shape \(5,\)"),
+    (np.full(6, np.nan), {"phase": 0.1}, "reading contains NaN or inf at index 0"),
+    ("abc", {"phase": 0.1}, "reading is not numeric"),
+    (np.zeros(6), {}, "the 'known' phase estimator needs the phase of every reading"),
+    (np.zeros(6), {"phase": 0.2, "t": float("inf")}, "timestamp t must be finite"),
+])
+def test_bad_readings_halt_with_a_reason_and_never_raise(fitted, handover, reading, kwargs,
+                                                         reason):
+    rows, phases, _ = _stream(handover)
+    s = fitted.session()
+    good = s.step(rows[5], phase=phases[5], t=0.0)
+    out = s.step(reading, **kwargs)
+    assert out.halted
+    assert out.reason is not None
+    import re
+    assert re.search(reason, out.reason), out.reason
+    np.testing.assert_array_equal(out.command, good.command)   # holds the last safe command
+    later = s.step(rows[6], phase=phases[6], t=0.1)
+    assert later.halted and later.reason == out.reason          # stays halted until resumed
+    s.resume()
+    resumed = s.step(rows[7], phase=phases[7], t=0.2)
+    assert not resumed.halted and not np.array_equal(resumed.command, good.command)
+
+
+def test_time_going_backwards_halts(fitted, handover):
+    rows, phases, _ = _stream(handover)
+    s = fitted.session()
+    s.step(rows[0], phase=phases[0], t=1.0)
+    out = s.step(rows[1], phase=phases[1], t=0.5)
+    assert out.halted and out.reason == "timestamp went backwards: t=0.5 after t=1.0"
+
+
+def test_user_handlers_and_monitors(fitted, handover):
+    rows, phases, _ = _stream(handover)
+    seen = []
+
+    def log(ctx):
+        seen.append(ctx.estimate.phase)
+
+    log.name = "log"
+
+    class StopAfterHalf:
+        def check(self, ctx):
+            return "past half way" if ctx.estimate.phase > 0.5 else None
+
+    s = fitted.session(monitors=[StopAfterHalf()])
+    s.pipeline.insert(log, after="phase")
+    assert s.pipeline.names[2] == "log"
+    outs = [s.step(r, phase=p, extra=1) for r, p in zip(rows, phases, strict=True)]
+    first_halt = next(i for i, o in enumerate(outs) if o.halted)
+    assert phases[first_halt] > 0.5 >= phases[first_halt - 1]
+    assert outs[first_halt].reason == "StopAfterHalf: past half way"
+    np.testing.assert_array_equal(outs[-1].command, outs[first_halt - 1].command)
+    assert len(seen) == len(rows)
+    with pytest.raises(ValueError, match="already has a handler named 'log'"):
+        s.pipeline.insert(log)
+    with pytest.raises(ValueError, match="no handler named 'nope'"):
+        s.pipeline.insert(lambda c: None, before="nope")
+    with pytest.raises(ValueError, match="safety monitor needs a check"):
+        fitted.session(monitors=[object()])
+
+
+def test_thesis_names(fitted, handover):
+    rows, phases, _ = _stream(handover)
+    s = fitted.session()
+    assert s.assign_cluster(rows[:50], phases[:50]) == 0
+    traj, phase = s.predict_till_phase(rows[:50], phases[:50], 25)
+    assert traj.shape == (25, 6) and phase == pytest.approx(phases[49])
+    expected = fitted.predict(rows[:50], phases=phases[:50], at=np.linspace(0, phase, 25)).mean
+    np.testing.assert_allclose(traj, expected, atol=1e-12)
+    cmd = s.predict_at_phase(phases[50], rows[50])
+    full = fitted.predict(rows[:51], phases=phases[:51], at=[phases[50]])
+    np.testing.assert_allclose(cmd, full.mean[0], atol=1e-9)
+
+
+def test_mixture_session_tracks_responsibilities_online():
+    data = mixip.datasets.synthetic_handover(30, n_tasks=3, rng=2)
+    model = mixip.InteractionPrimitives(observed="leader", n_basis=8).fit(data.demonstrations())
+    test = mixip.datasets.synthetic_handover(3, n_tasks=3, rng=9)
+    for traj, label in zip(test.trajectories, test.labels, strict=True):
+        s = model.session()
+        phases = np.linspace(0, 1, len(traj))
+        for r, p in zip(traj[: len(traj) // 3, :6], phases, strict=False):
+            out = s.step(r, phase=p)
+        assert int(np.argmax(out.responsibilities)) == label
+        batch = model.condition(traj[: len(traj) // 3, :6], phases[: len(traj) // 3])
+        np.testing.assert_allclose(out.responsibilities, batch.responsibilities, atol=1e-9)
