@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from mixip import datasets
 from mixip.datasets import SyntheticInteraction, synthetic_bucket_brigade, synthetic_handover
 
