@@ -182,9 +182,13 @@ def _accuracy_rows(data) -> list[BenchRow]:
     return rows
 
 
+GROUPS = ("core", "mixtures", "phase")
+
+
 def run_benchmarks(*, repeats: int = 7, quick: bool = False,
-                   progress: Callable[[str], None] | None = None) -> list[BenchRow]:
-    """Run every benchmark case and return the table rows.
+                   progress: Callable[[str], None] | None = None,
+                   groups: tuple[str, ...] = GROUPS) -> list[BenchRow]:
+    """Run the benchmark cases of ``groups`` and return the table rows.
 
     Parameters
     ----------
@@ -194,10 +198,31 @@ def run_benchmarks(*, repeats: int = 7, quick: bool = False,
         Fewer repeats and shorter loops (for tests and smoke runs).
     progress : callable, optional
         Called with a line of text before each group of cases.
+    groups : tuple of str
+        Any of ``"core"`` (conditioning, fitting, import, accuracy), ``"mixtures"`` and
+        ``"phase"`` (phase estimators).
     """
     say = progress or (lambda _msg: None)
+    unknown = sorted(set(groups) - set(GROUPS))
+    if unknown:
+        raise ValueError(f"unknown benchmark groups {unknown}; choose from {list(GROUPS)}")
     if quick:
         repeats = 3
+    rows: list[BenchRow] = []
+    if "core" in groups:
+        rows += _core_rows(repeats, say)
+    if "mixtures" in groups:
+        from .bench_mixtures import benchmark_rows
+
+        rows += benchmark_rows(repeats, quick, say)
+    if "phase" in groups:
+        from .bench_phase import benchmark_rows as phase_rows
+
+        rows += phase_rows(repeats, quick, say)
+    return rows
+
+
+def _core_rows(repeats: int, say: Callable[[str], None]) -> list[BenchRow]:
     data = synthetic_handover(50, rng=1)
     rows: list[BenchRow] = []
     for n_basis in (15, 20):

@@ -58,6 +58,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true")
     b.add_argument("--repeats", type=int, default=7)
     b.add_argument("--quick", action="store_true", help="fewer repeats (smoke run)")
+    b.add_argument("--only", default="core,mixtures,phase", metavar="GROUPS",
+                   help="comma-separated groups: core, mixtures, phase")
     d = sub.add_parser("demo", help="the main job on the embedded synthetic handover")
     d.add_argument("--out", default=".", help="folder for mixip-demo.png")
     d.add_argument("--no-plot", action="store_true")
@@ -140,7 +142,9 @@ def _bench(args: argparse.Namespace, out: Callable[[str], None]) -> int:
     from .bench import format_table, run_benchmarks
 
     progress = None if args.json else (lambda msg: print(f"... {msg}", file=sys.stderr))
-    rows = run_benchmarks(repeats=args.repeats, quick=args.quick, progress=progress)
+    groups = tuple(g.strip() for g in args.only.split(",") if g.strip())
+    rows = run_benchmarks(repeats=args.repeats, quick=args.quick, progress=progress,
+                          groups=groups)
     out(json.dumps([r.as_dict() for r in rows], indent=2) if args.json else format_table(rows))
     return 0
 
