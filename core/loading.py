@@ -101,7 +101,7 @@ def _not_a_number(path: Path, lineno: int, col: int, field: str, delimiter: str 
     hint = ""
     if delimiter is None and "," in field:
         hint = " (.txt files are whitespace separated; name comma separated files .csv)"
-    elif delimiter is not None and (";" in field or "\t" in field):
+    elif delimiter is not None and any(sep in field for sep in "; \t"):
         hint = " (.csv files are comma separated)"
     return f"{where}: cannot read {field!r} as a number{hint}"
 

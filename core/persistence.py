@@ -195,19 +195,26 @@ def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         with data:
             if _META not in data.files:
                 raise ModelFileError(f"'{path}' is not a mixip model file (no mixip metadata)")
-            raw_meta = data[_META]
             missing = [n for n in _ARRAYS if n not in data.files]
             if missing:
                 raise ModelFileError(f"'{path}' is corrupted: missing arrays {missing}")
-            arrays = {n: data[n] for n in _ARRAYS}
+            contents = {}
+            for name in (_META, *_ARRAYS):
+                try:
+                    contents[name] = data[name]
+                except ValueError as exc:
+                    what = ("holds pickled Python objects, which mixip never loads"
+                            if "pickle" in str(exc) else f"cannot be read ({exc})")
+                    raise ModelFileError(f"'{path}' is corrupted: array {name!r} "
+                                         f"{what}") from exc
     except ModelFileError:
         raise
     except damaged as exc:
         raise ModelFileError(f"'{path}' is truncated or corrupted ({exc})") from exc
-    except ValueError as exc:
-        raise ModelFileError(f"'{path}' is corrupted: an array cannot be read ({exc})") from exc
     except OSError as exc:
         raise ModelFileError(f"'{path}' cannot be read as a mixip model ({exc})") from exc
+    raw_meta = contents.pop(_META)
+    arrays = contents
     if not isinstance(raw_meta, np.ndarray) or raw_meta.dtype != np.uint8:
         raise ModelFileError(f"'{path}' has corrupted metadata (expected a uint8 array "
                              f"holding JSON)")

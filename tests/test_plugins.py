@@ -101,6 +101,7 @@ def third_party(tmp_path, monkeypatch):
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: mixip-steps\nVersion: 1.0\n")
     (info / "entry_points.txt").write_text("[mixip]\nsteps = mixip_steps\n")
     monkeypatch.syspath_prepend(str(tmp_path))
+    default_registries(refresh=True)
     yield
     sys.modules.pop("mixip_steps", None)
     default_registries(refresh=True)
