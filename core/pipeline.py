@@ -17,6 +17,7 @@ The thesis's online API maps onto the session: ``assign_cluster`` is
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -30,6 +31,9 @@ if TYPE_CHECKING:
     from .prediction import Prediction
 
 __all__ = ["StepContext", "StepResult", "Pipeline", "Session", "Handler"]
+
+#: readings beyond this magnitude are rejected (they would overflow the conditioning)
+_MAX_READING = 1e100
 
 Handler = Callable[["StepContext"], None]
 
@@ -179,11 +183,11 @@ class ValidateReading(_Handler):
     def __call__(self, ctx: StepContext) -> None:
         s = self.session
         p = s.model.n_observed_dofs
-        try:
-            z = np.asarray(ctx.reading, dtype=np.float64)
-        except (TypeError, ValueError):
-            ctx.halt(f"reading is not numeric: {ctx.reading!r:.60}")
+        raw = np.asarray(ctx.reading) if not isinstance(ctx.reading, str) else None
+        if raw is None or raw.dtype.kind not in "biuf":
+            ctx.halt(f"reading is not a real numeric array: {ctx.reading!r:.60}")
             return
+        z = raw.astype(np.float64)
         if z.shape != (p,):
             ctx.halt(f"expected a reading with {p} values (agent {s.model.observed!r}), "
                      f"got shape {z.shape}")
@@ -191,7 +195,14 @@ class ValidateReading(_Handler):
         if not np.all(np.isfinite(z)):
             ctx.halt(f"reading contains NaN or inf at index {int(np.argmin(np.isfinite(z)))}")
             return
+        if np.max(np.abs(z)) > _MAX_READING:
+            ctx.halt(f"reading value {np.max(np.abs(z)):.3g} is implausibly large "
+                     f"(limit {_MAX_READING:.0e})")
+            return
         if ctx.t is not None:
+            if isinstance(ctx.t, bool) or not isinstance(ctx.t, numbers.Real):
+                ctx.halt(f"timestamp t must be a number of seconds, got {ctx.t!r:.40}")
+                return
             if not math.isfinite(ctx.t):
                 ctx.halt(f"timestamp t must be finite, got {ctx.t!r}")
                 return
@@ -243,7 +254,10 @@ class Safety(_Handler):
 
     def __call__(self, ctx: StepContext) -> None:
         for monitor in self.session.monitors:
-            reason = monitor.check(ctx)
+            try:
+                reason = monitor.check(ctx)
+            except Exception as exc:  # a failing monitor must halt, not crash the loop
+                reason = f"the monitor failed ({type(exc).__name__}: {exc})"
             if reason:
                 ctx.halt(f"{_name(monitor)}: {reason}")
                 return
@@ -255,7 +269,7 @@ class Issue(_Handler):
     name = "command"
 
     def __call__(self, ctx: StepContext) -> None:
-        if ctx.command is not None:
+        if ctx.command is not None and not self.session.halted:
             self.session.last_command = ctx.command
             self.session.last_command_cov = ctx.command_cov
 
@@ -267,9 +281,10 @@ class Session:
     ----------
     model : InteractionPrimitives
         A fitted model.
-    monitors : iterable of SafetyMonitor or str
+    monitors : iterable of SafetyMonitor, str or (str, dict)
         Checks run after prediction; any of them can halt the session. A string names a
-        registered safety monitor, built with its default parameters.
+        registered safety monitor built with its default parameters; a ``(name, params)``
+        pair builds it with ``params``.
     lookahead : float
         Phase offset of the command ahead of the current phase (>= 0).
 
@@ -293,12 +308,13 @@ class Session:
         registry = None
         self.monitors = []
         for monitor in monitors:
-            if isinstance(monitor, str):
+            if isinstance(monitor, (str, tuple)):
                 if registry is None:
                     from .registry import default_registries
 
                     registry = default_registries().safety
-                monitor = registry.create(monitor)
+                name, params = (monitor, {}) if isinstance(monitor, str) else monitor
+                monitor = registry.create(name, **params)
             if not callable(getattr(monitor, "check", None)):
                 raise ValueError(f"a safety monitor needs a check(context) method, got "
                                  f"{monitor!r}")

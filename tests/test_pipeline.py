@@ -43,7 +43,10 @@ def test_lookahead_commands_ahead(fitted, handover):
     (np.zeros(5), {"phase": 0.1}, r"expected a reading with 6 values \(agent 'leader'\), "
                                   r"got shape \(5,\)"),
     (np.full(6, np.nan), {"phase": 0.1}, "reading contains NaN or inf at index 0"),
-    ("abc", {"phase": 0.1}, "reading is not numeric"),
+    ("abc", {"phase": 0.1}, "reading is not a real numeric array"),
+    (np.zeros(6) + 1j, {"phase": 0.1}, "reading is not a real numeric array"),
+    (np.full(6, 1e300), {"phase": 0.1}, "implausibly large"),
+    (np.zeros(6), {"phase": 0.1, "t": "noon"}, "timestamp t must be a number of seconds"),
     (np.zeros(6), {}, "the 'known' phase estimator needs the phase of every reading"),
     (np.zeros(6), {"phase": 0.2, "t": float("inf")}, "timestamp t must be finite"),
 ])

@@ -1,0 +1,103 @@
+"""The thesis's chapter-4 API (mixip.compat) on files in its numbered format."""
+
+import numpy as np
+import pytest
+
+import mixip
+from mixip.compat import InteractionPrimitivesClustering, InteractionPrimitivesFactory
+from mixip.datasets import synthetic_handover
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    """jointAngles0.txt ... jointAngles29.txt (whitespace separated) + tool columns."""
+    folder = tmp_path_factory.mktemp("thesis")
+    data = synthetic_handover(30, rng=0)
+    rng = np.random.default_rng(1)
+    for i, tr in enumerate(data.trajectories):
+        np.savetxt(folder / f"jointAngles{i}.txt", tr)
+        tool = tr[:, :3] + 0.01 * rng.standard_normal((len(tr), 3))
+        np.savetxt(folder / f"tool{i}.txt", np.hstack([tr[:, :2], tool]))
+    return folder, data
+
+
+def test_chapter4_snippets_match_new_api(data_dir):
+    folder, data = data_dir
+    # §4.4.1
+    ip = InteractionPrimitivesFactory.get_instance([6, 6], "single", 8, -1, 1e-4, False, False,
+                                                   "Gaussian")
+    # §4.4.2
+    ip.fit(folder, "jointAngles", 0, 25)
+    # §4.4.3
+    ip.calculate_mixture_parameters(1, "gmm")
+    # the same with the new API
+    agents = [mixip.Agent("agent0", 6), mixip.Agent("agent1", 6)]
+    demos = mixip.load_demonstrations(folder, agents, prefix="jointAngles", count=25)
+    model = mixip.InteractionPrimitives(observed="agent0", n_basis=8,
+                                        observation_noise=1e-4).fit(demos)
+    np.testing.assert_array_equal(ip.weights, model.weights_)
+    # §4.4.4
+    test_data = data.trajectories[27][:, :6]
+    t, phase = 40, 40 / (len(test_data) - 1)
+    assert ip.assign_cluster(test_data[0:t, :], phase) == 0
+    traj, ph = ip.predict_till_phase(test_data[0:t, :], phase, 50)
+    phases = np.linspace(0, phase, t)
+    expected = model.predict(test_data[0:t], phases=phases, at=np.linspace(0, phase, 50))
+    np.testing.assert_array_equal(traj, expected.mean)
+    assert ph == phase
+    cmd = ip.predict_at_phase(phase + 0.01, test_data[t])
+    s = model.session()
+    s.predict_till_phase(test_data[0:t], phases, 50)
+    np.testing.assert_array_equal(cmd, s.predict_at_phase(phase + 0.01, test_data[t]))
+
+
+def test_von_mises_and_multi_all(data_dir):
+    folder, _ = data_dir
+    ip = InteractionPrimitivesFactory.get_instance([6, 3, 3], "multi", 6, -1, None,
+                                                   basis_type="Von-Mises", method="all")
+    ip.fit(folder, "jointAngles", 0, 10)
+    assert ip.model.controlled_ == ("agent1", "agent2")
+    assert ip.model.basis == "vonmises"
+
+
+def test_documented_errors(data_dir):
+    folder, _ = data_dir
+    with pytest.raises(NotImplementedError, match="method='oto' .* is not implemented"):
+        InteractionPrimitivesFactory.get_instance([6, 3, 3], "multi", 6, -1, None, method="oto")
+    with pytest.raises(ValueError, match="basis_type must be 'Gaussian' or 'Von-Mises'"):
+        InteractionPrimitivesFactory.get_instance([6, 6], "single", 6, -1, None,
+                                                  basis_type="rbf")
+    ip = InteractionPrimitivesFactory.get_instance([6, 6], "single", 6, -1, None)
+    with pytest.raises(mixip.NotFittedError, match="call fit"):
+        ip.assign_cluster(np.zeros((3, 6)), 0.1)
+    ip.fit(folder, "jointAngles", 0, 10)
+    with pytest.raises(ValueError, match="phase=-1 asks the phase estimator.*'known'"):
+        ip.assign_cluster(np.zeros((3, 6)), -1)
+    with pytest.raises(ValueError, match="phase=-1 asks the phase estimator.*'known'"):
+        ip.predict_at_phase(-1, np.zeros(6))
+    if "gmm" not in mixip.default_registries().mixture:
+        with pytest.raises(ValueError, match="the mixture estimator 'gmm' .* is not installed"):
+            ip.calculate_mixture_parameters(2, "gmm")
+    with pytest.raises(ValueError, match="call learn_weights_for_tool"):
+        ip.test_anomaly(np.zeros(3), np.zeros(18), np.eye(18), 0.999, 0.5)
+
+
+def test_tool_anomaly(data_dir):
+    folder, data = data_dir
+    ip = InteractionPrimitivesFactory.get_instance([6, 6], "single", 8, -1, None)
+    ip.fit(folder, "jointAngles", 0, 20)
+    mu, cov = ip.learn_weights_for_tool(folder, "tool", [2, 3, 4], 0, 25)
+    assert mu.shape == (24,) and cov.shape == (24, 24)
+    tool = np.loadtxt(folder / "tool27.txt")[:, 2:]
+    phase = 50 / (len(tool) - 1)
+    assert not ip.test_anomaly(tool[50], mu, cov, 0.999, phase)
+    assert ip.test_anomaly(tool[50] + 1.0, mu, cov, 0.999, phase)
+
+
+def test_g_means(data_dir):
+    folder, _ = data_dir
+    pytest.importorskip("sklearn")
+    ip = InteractionPrimitivesFactory.get_instance([6, 6], "single", 5, -1, None)
+    ip.fit(folder, "jointAngles", 0, 30)
+    k = InteractionPrimitivesClustering(ip.weights[:, :5].T).learn_k_by_g_means(0.9999)
+    assert isinstance(k, int) and k >= 1
