@@ -1,0 +1,497 @@
+"""Phase estimators that infer the phase from the readings: ``particle`` and ``dtw``.
+
+Both implement :class:`~mixip.interfaces.PhaseEstimator`: ``start(model)`` returns a
+per-session tracker whose ``update(reading, ...)`` returns a
+:class:`~mixip.interfaces.PhaseEstimate` and whose ``batch(rows, None)`` returns the phase
+of every row of a prefix (used by ``InteractionPrimitives.predict(rows, phases=None)``).
+
+``particle`` (thesis §3.1.4, eq. 3.23-3.28)
+    A :class:`~mixip.plugins.particle_filter.PhaseParticleFilter` over ``(phase,
+    velocity)``. Per reading ``z`` the particles move through the constant-velocity
+    transition (eq. 3.23) and are weighted by the observation likelihood (eq. 3.24-3.26),
+    the exact marginal of the reading under the Gaussian(s) over the observed weights
+    ``w_o ~ N(m_k, S_k)``::
+
+        p(z | tau) = sum_k r_k N(z; H_tau m_k, H_tau S_k H_tau^T + alpha I_P),
+        H_tau = I_P kron phi(tau)^T                                      (eq. 3.21)
+
+    evaluated for all particles at once (one batched ``P x P`` Cholesky per particle and
+    component) and mixed over components in log space with the current responsibilities
+    ``r_k``. ``N(m_k, S_k)`` is the prior by default; with ``likelihood="posterior"`` it is
+    the session's current posterior (or, outside a session, the tracker's own, conditioned
+    on each reading at its estimated phase). The posterior is sharper but was conditioned
+    at *estimated* phases: on slow segments it pins the phase where it already explained
+    the readings and the estimate lags (see :class:`ParticlePhase`).
+
+``dtw``
+    Open-end dynamic time warping (:class:`~mixip.plugins.dtw.OpenEndDTW`) of the observed
+    prefix against each component's mean observed trajectory
+    ``H_tau m_k`` (:meth:`~mixip.gaussian.BlockPosterior.expected_readings` of the prior at
+    ``n_reference`` phases in [0, 1]).
+
+Mixtures
+--------
+With ``K > 1`` components the phase is a property of the (unknown) component: the same
+reading sits at different phases of different movements, and a mean over components'
+trajectories is not a movement any demonstration made. So ``dtw`` keeps one alignment per
+component and reports the phase of the component with the highest responsibility
+(``per_component`` holds all ``K``); ``batch`` picks the component whose alignment gives
+the prefix the highest exact marginal likelihood (``log alpha_k + log p(rows | k, phases_k)``).
+``particle`` keeps one set of particles and weights them with the mixture likelihood above
+(the component is marginalised, weighted by the responsibilities); ``per_component`` is
+the posterior mean phase under each component alone. The session conditions every
+component at the single reported phase, so the responsibilities follow the component the
+phase belongs to.
+"""
+
+from __future__ import annotations
+
+from numbers import Integral, Real
+from typing import Any
+
+import numpy as np
+
+from mixip.gaussian import BlockPosterior, logsumexp
+from mixip.hookspecs import hookimpl
+from mixip.interfaces import PhaseEstimate
+
+from .dtw import STEP_PATTERNS, OpenEndDTW, open_end_dtw
+from .particle_filter import PhaseParticleFilter
+from .resampling import RESAMPLERS
+
+__all__ = ["ParticlePhase", "ParticlePhaseTracker", "DTWPhase", "DTWPhaseTracker",
+           "observation_log_likelihood"]
+
+
+def observation_log_likelihood(posterior: BlockPosterior, basis: Any, alpha: float,
+                               z: np.ndarray, phases: np.ndarray) -> np.ndarray:
+    """Log marginal density of a reading at many phases, per component.
+
+    ``log N(z; H_tau m_k, H_tau S_k H_tau^T + alpha I_P)`` with ``H_tau = I_P kron
+    phi(tau)^T`` (eq. 3.20-3.22), using the block structure (no ``H`` is formed).
+
+    Parameters
+    ----------
+    posterior : BlockPosterior
+        Gaussians ``N(m_k, S_k)`` over the observed weights; means ``(K, M)``.
+    basis : Basis
+        ``basis(phases)`` gives the ``(n, N)`` basis rows.
+    alpha : float
+        Observation noise variance.
+    z : ndarray, shape (P,)
+        The reading.
+    phases : ndarray, shape (n,)
+        Phases in [0, 1].
+
+    Returns
+    -------
+    ndarray, shape (K, n)
+        Finite log densities.
+
+    Raises
+    ------
+    ValueError
+        If a predictive covariance is not positive definite.
+    """
+    k, m = posterior.means.shape
+    p = posterior.n_dofs
+    n_b = m // p
+    phis = basis(phases)                                           # (n, N)
+    mean = np.einsum("tn,kpn->ktp", phis, posterior.means.reshape(k, p, n_b))
+    # H S as one 2-D product: rows t, columns (k, p, m), shape (n, K P M)
+    blocks = posterior.covs.reshape(k, p, n_b, m).transpose(2, 0, 1, 3).reshape(n_b, -1)
+    cross = (phis @ blocks).reshape(-1, k, p, p, n_b)
+    cov = np.einsum("tkpqn,tn->ktpq", cross, phis)
+    cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))                   # (K, n, P, P)
+    cov[..., range(p), range(p)] += alpha
+    try:
+        chol = np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        raise ValueError("the predictive covariance of a reading is not positive definite; "
+                         "increase observation_noise") from None
+    u = np.linalg.solve(chol, (z - mean)[..., None])[..., 0]       # L^-1 (z - H m), (K, n, P)
+    logdet = 2.0 * np.log(np.diagonal(chol, axis1=-2, axis2=-1)).sum(axis=-1)
+    return -0.5 * (np.sum(u * u, axis=-1) + logdet + p * np.log(2.0 * np.pi))
+
+
+def _readings(model: Any, rows: np.ndarray) -> np.ndarray:
+    rows = np.asarray(rows, dtype=float)
+    p = model.n_observed_dofs
+    if rows.ndim != 2 or rows.shape[1] != p:
+        raise ValueError(f"expected observed rows of shape (n_steps, {p}), got {rows.shape}")
+    return rows
+
+
+def _given_phases(phases: np.ndarray, n_rows: int) -> np.ndarray:
+    out = np.clip(np.asarray(phases, dtype=float), 0.0, 1.0)
+    if out.shape != (n_rows,):
+        raise ValueError(f"expected {n_rows} phases (one per observed row), got {out.shape}")
+    return out
+
+
+def _check_choice(value: Any, name: str, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
+    return value
+
+
+def _check_number(value: Any, name: str, low: float, high: float = np.inf, *,
+                  open_low: bool = False) -> float:
+    ok = isinstance(value, Real) and not isinstance(value, bool) and np.isfinite(value)
+    if not ok or value < low or value > high or (open_low and value == low):
+        bracket = "(" if open_low else "["
+        raise ValueError(f"{name} must be a finite number in {bracket}{low}, {high}], "
+                         f"got {value!r}")
+    return float(value)
+
+
+def _check_int(value: Any, name: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, Integral) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+# --------------------------------------------------------------------------- particle
+class ParticlePhaseTracker:
+    """Per-session state of :class:`ParticlePhase` (see the module docstring)."""
+
+    def __init__(self, model: Any, estimator: ParticlePhase) -> None:
+        self.model = model
+        self._est = estimator
+        v0 = estimator.mean_velocity
+        self._initial_phase = (0.0, estimator.initial_phase_std)
+        self._initial_velocity = (v0, estimator.velocity_spread * v0)
+        self._velocity_bounds = (estimator.min_speed * v0, estimator.max_speed * v0)
+        self.filter = PhaseParticleFilter(
+            estimator.n_particles, rng=np.random.default_rng(estimator.seed),
+            initial_phase=self._initial_phase, initial_velocity=self._initial_velocity,
+            process_noise=(estimator.phase_noise * v0, estimator.velocity_noise * v0),
+            resample=estimator.resample, ess_threshold=estimator.ess_threshold,
+            roughening=estimator.roughening, velocity_bounds=self._velocity_bounds)
+        self._posterior = model.observed_prior_
+
+    def reset(self) -> None:
+        """Back to the prior and the initial particle cloud (the generator continues)."""
+        self.filter.reset(initial_phase=self._initial_phase,
+                          initial_velocity=self._initial_velocity)
+        self._posterior = self.model.observed_prior_
+
+    def update(self, reading: np.ndarray, *, phase: float | None = None,
+               t: float | None = None, posterior: BlockPosterior | None = None
+               ) -> PhaseEstimate:
+        """One filter step: transition (eq. 3.23), weighting (eq. 3.26), resampling.
+
+        Parameters
+        ----------
+        reading : ndarray, shape (P,)
+            The observed agent's reading.
+        phase, t
+            Ignored (the phase is estimated; the step is one reading).
+        posterior : BlockPosterior, optional
+            The session's posterior before this reading; ``None`` uses the tracker's own
+            (the prior conditioned on the earlier readings at their estimated phases).
+            With ``likelihood="prior"`` only its responsibilities are used.
+
+        Returns
+        -------
+        PhaseEstimate
+            Weighted mean phase in [0, 1], its std, the mean velocity per reading and the
+            posterior mean phase under each component alone.
+        """
+        z = np.asarray(reading, dtype=float)
+        own = posterior is None
+        post = self._posterior if own else posterior
+        log_resp = post.log_weights - logsumexp(post.log_weights)      # log r_k
+        if self._est.likelihood == "prior":
+            prior = self.model.observed_prior_
+            post = BlockPosterior(prior.means, prior.covs, post.log_weights, post.n_dofs)
+        alpha, basis = self.model.observation_noise_, self.model.basis_
+        cache: dict[str, np.ndarray] = {}
+
+        def loglik(phases: np.ndarray) -> np.ndarray:
+            per_k = observation_log_likelihood(post, basis, alpha, z, phases)  # (K, n)
+            cache["per_k"], cache["phases"] = per_k, phases
+            return logsumexp(log_resp[:, None] + per_k, axis=0)
+
+        self.filter.predict()
+        prior_logw = np.log(self.filter.weights)
+        self.filter.update(loglik)
+        per_k = cache["per_k"] + prior_logw                            # (K, n)
+        w = np.exp(per_k - logsumexp(per_k, axis=1)[:, None])
+        per_component = w @ cache["phases"]
+        estimate = self.filter.phase
+        if own:
+            phi = basis(np.array([estimate]))[0]
+            self._posterior = self._posterior.condition_reading(phi, z, alpha)
+        return PhaseEstimate(estimate, self.filter.phase_std, self.filter.velocity,
+                             per_component)
+
+    def batch(self, observed_rows: np.ndarray, phases: np.ndarray | None) -> np.ndarray:
+        """Phases of a whole prefix, shape ``(n_steps,)``, from a fresh filter.
+
+        With ``phases`` given they are returned (clamped) and the filter restarts around
+        the last of them, so that later :meth:`update` calls continue from there.
+        """
+        rows = _readings(self.model, observed_rows)
+        self.reset()
+        if phases is not None:
+            given = _given_phases(phases, rows.shape[0])
+            if given.size:
+                v = self._initial_velocity
+                if given.size > 1:
+                    low, high = self._velocity_bounds
+                    v = (float(np.clip(np.mean(np.diff(given)), low, high)), v[1])
+                self.filter.reset(initial_phase=(float(given[-1]), self._initial_phase[1]),
+                                  initial_velocity=v)
+            return given
+        return np.array([self.update(row).phase for row in rows])
+
+
+class ParticlePhase:
+    """Particle filter over phase and phase velocity (thesis §3.1.4, eq. 3.23-3.28).
+
+    Parameters
+    ----------
+    n_particles : int
+        Number of particles (>= 1).
+    expected_length : float
+        Typical number of readings of a whole movement (> 1). The model does not keep the
+        demonstrations' lengths, so give their mean here; the prior mean velocity is the
+        mean phase increment per reading ``1 / (expected_length - 1)`` (default 150
+        readings).
+    velocity_spread : float
+        Std of the initial velocity relative to the mean velocity (>= 0).
+    min_speed, max_speed : float
+        Velocities are clipped to ``[min_speed, max_speed] * mean velocity``
+        (``0 <= min_speed <= 1 <= max_speed``). The phase is normalised *time*
+        (``t / (T - 1)``), not progress along the path, so it advances at a rate set by the
+        movement's duration even while the agent holds still; the defaults allow movements
+        of half to twice ``expected_length``.
+    initial_phase_std : float
+        Std of the initial phase around 0 (>= 0).
+    phase_noise, velocity_noise : float
+        Transition noise stds per reading of the phase and the velocity, relative to the
+        mean velocity (>= 0).
+    resample : str
+        Resampling scheme, one of :data:`~mixip.plugins.resampling.RESAMPLERS`.
+    ess_threshold : float
+        Resample when the effective sample size falls below this fraction of
+        ``n_particles``, in [0, 1].
+    roughening : float
+        Roughening constant after a resampling (>= 0; 0 disables).
+    likelihood : {"prior", "posterior"}
+        Gaussians over the observed weights in the likelihood: the prior (default), its
+        components weighted by the current responsibilities, or the current posterior.
+        On 10 held-out synthetic handovers the prior gives a mean phase error of
+        0.02 / 0.03 / 0.05 at 30 % / 80 % / 100 % of the movement, the posterior
+        0.04 / 0.07 / 0.17: conditioned at *estimated* phases, the posterior explains slow
+        readings at the phase already reached and so confirms any lag.
+    seed : int or None
+        Seed of each tracker's own ``numpy.random.Generator`` (every session starts from
+        the same seed, so sessions are reproducible); ``None`` draws fresh OS entropy.
+        numpy's global random state is never used.
+    """
+
+    def __init__(self, n_particles: int = 200, *, expected_length: float = 150.0,
+                 velocity_spread: float = 0.3, min_speed: float = 0.5, max_speed: float = 2.0,
+                 initial_phase_std: float = 0.02, phase_noise: float = 0.2,
+                 velocity_noise: float = 0.2, resample: str = "systematic",
+                 ess_threshold: float = 0.5, roughening: float = 0.2,
+                 likelihood: str = "prior", seed: int | None = 0) -> None:
+        self.n_particles = _check_int(n_particles, "n_particles", 1)
+        self.expected_length = _check_number(expected_length, "expected_length", 1.0,
+                                             open_low=True)
+        self.velocity_spread = _check_number(velocity_spread, "velocity_spread", 0.0)
+        self.min_speed = _check_number(min_speed, "min_speed", 0.0, 1.0)
+        self.max_speed = _check_number(max_speed, "max_speed", 1.0)
+        self.initial_phase_std = _check_number(initial_phase_std, "initial_phase_std", 0.0)
+        self.phase_noise = _check_number(phase_noise, "phase_noise", 0.0)
+        self.velocity_noise = _check_number(velocity_noise, "velocity_noise", 0.0)
+        self.resample = _check_choice(resample, "resample", tuple(sorted(RESAMPLERS)))
+        self.ess_threshold = _check_number(ess_threshold, "ess_threshold", 0.0, 1.0)
+        self.roughening = _check_number(roughening, "roughening", 0.0)
+        self.likelihood = _check_choice(likelihood, "likelihood", ("prior", "posterior"))
+        if seed is not None:
+            seed = _check_int(seed, "seed", 0)
+        self.seed = seed
+
+    @property
+    def mean_velocity(self) -> float:
+        """Prior mean phase increment per reading, ``1 / (expected_length - 1)``."""
+        return 1.0 / (self.expected_length - 1.0)
+
+    def start(self, model: Any) -> ParticlePhaseTracker:
+        """Return a fresh tracker for the fitted ``model``."""
+        return ParticlePhaseTracker(model, self)
+
+    def params(self) -> dict[str, Any]:
+        """The constructor parameters (JSON-serialisable)."""
+        return {"n_particles": self.n_particles, "expected_length": self.expected_length,
+                "velocity_spread": self.velocity_spread, "min_speed": self.min_speed,
+                "max_speed": self.max_speed,
+                "initial_phase_std": self.initial_phase_std, "phase_noise": self.phase_noise,
+                "velocity_noise": self.velocity_noise, "resample": self.resample,
+                "ess_threshold": self.ess_threshold, "roughening": self.roughening,
+                "likelihood": self.likelihood, "seed": self.seed}
+
+
+# -------------------------------------------------------------------------------- dtw
+class DTWPhaseTracker:
+    """Per-session state of :class:`DTWPhase`: one open-end DTW per component."""
+
+    def __init__(self, model: Any, estimator: DTWPhase) -> None:
+        self.model = model
+        prior = model.observed_prior_
+        self.reference_phases = np.linspace(0.0, 1.0, estimator.n_reference)
+        phis = model.basis_(self.reference_phases)                     # (n_ref, N)
+        self.references = np.einsum("rn,kpn->krp", phis, prior.means.reshape(
+            prior.means.shape[0], prior.n_dofs, -1))                    # (K, n_ref, P)
+        self._options = {"window": estimator.window, "step_pattern": estimator.step_pattern}
+        self.scales = [self._scale(ref, estimator.scale) for ref in self.references]
+        self.dtws = [OpenEndDTW(ref, self.reference_phases, scale=scale, **self._options)
+                     for ref, scale in zip(self.references, self.scales, strict=True)]
+        self._posterior = prior
+        self._last: float | None = None
+
+    def _scale(self, reference: np.ndarray, how: str) -> np.ndarray | None:
+        """Per-DOF scale: the reference's spread over the movement plus the noise std."""
+        if how == "none":
+            return None
+        return np.sqrt(reference.var(axis=0) + self.model.observation_noise_)
+
+    def reset(self) -> None:
+        """Forget the prefix."""
+        for dtw in self.dtws:
+            dtw.reset()
+        self._posterior = self.model.observed_prior_
+        self._last = None
+
+    def update(self, reading: np.ndarray, *, phase: float | None = None,
+               t: float | None = None, posterior: BlockPosterior | None = None
+               ) -> PhaseEstimate:
+        """Extend every component's alignment by one reading.
+
+        Parameters
+        ----------
+        reading : ndarray, shape (P,)
+            The observed agent's reading.
+        phase, t
+            Ignored.
+        posterior : BlockPosterior, optional
+            The session's posterior before this reading, whose responsibilities select
+            the component; ``None`` uses the tracker's own.
+
+        Returns
+        -------
+        PhaseEstimate
+            The open-end match of the most responsible component (``std`` is ``nan``: DTW
+            gives a point estimate), the change since the previous reading, and every
+            component's match in ``per_component``.
+        """
+        z = np.asarray(reading, dtype=float)
+        own = posterior is None
+        post = self._posterior if own else posterior
+        per_component = np.array([dtw.update(z) for dtw in self.dtws])
+        if own:
+            # each component conditioned at its own phase: the responsibilities then compare
+            # every component at its best alignment
+            phis = self.model.basis_(per_component)
+            post = _condition_per_component(post, phis, z, self.model.observation_noise_)
+            self._posterior = post
+        estimate = float(per_component[int(np.argmax(post.log_weights))])
+        velocity = float("nan") if self._last is None else estimate - self._last
+        self._last = estimate
+        return PhaseEstimate(estimate, float("nan"), velocity, per_component)
+
+    def batch(self, observed_rows: np.ndarray, phases: np.ndarray | None) -> np.ndarray:
+        """Phases of a whole prefix along the optimal open-end path, shape ``(n_steps,)``.
+
+        Each component's prefix is aligned retrospectively (:func:`open_end_dtw`); the
+        component with the highest ``log alpha_k + log p(rows | k, phases_k)`` (exact
+        marginal likelihood) gives the phases. With ``phases`` given they are returned
+        (clamped) and the alignments are fed the rows, so later updates continue.
+        """
+        rows = _readings(self.model, observed_rows)
+        self.reset()
+        if phases is not None:
+            given = _given_phases(phases, rows.shape[0])
+            for row in rows:
+                for dtw in self.dtws:
+                    dtw.update(row)
+            self._last = float(given[-1]) if given.size else None
+            return given
+        if rows.shape[0] == 0:
+            return np.empty(0)
+        prior = self.model.observed_prior_
+        alpha = self.model.observation_noise_
+        best, best_ll = np.empty(0), -np.inf
+        for k, (ref, scale) in enumerate(zip(self.references, self.scales, strict=True)):
+            ph, _ = open_end_dtw(rows, ref, self.reference_phases, scale=scale, **self._options)
+            single = BlockPosterior(prior.means[k:k + 1], prior.covs[k:k + 1],
+                                    prior.log_weights[k:k + 1], prior.n_dofs)
+            ll = float(single.condition_batch(self.model.basis_(ph), rows, alpha).log_weights[0])
+            if ll > best_ll or k == 0:
+                best, best_ll = ph, ll
+        for row in rows:                       # leave the incremental state at the prefix end
+            for dtw in self.dtws:
+                dtw.update(row)
+        self._last = float(best[-1])
+        return best
+
+
+def _condition_per_component(post: BlockPosterior, phis: np.ndarray, z: np.ndarray,
+                             alpha: float) -> BlockPosterior:
+    """Condition component ``k`` on ``z`` at basis row ``phis[k]`` (eq. 3.17-3.19)."""
+    parts = [BlockPosterior(post.means[k:k + 1], post.covs[k:k + 1], post.log_weights[k:k + 1],
+                            post.n_dofs, post.n_steps).condition_reading(phis[k], z, alpha)
+             for k in range(post.means.shape[0])]
+    return BlockPosterior(np.concatenate([p.means for p in parts]),
+                          np.concatenate([p.covs for p in parts]),
+                          np.concatenate([p.log_weights for p in parts]), post.n_dofs,
+                          post.n_steps + 1)
+
+
+class DTWPhase:
+    """Open-end dynamic time warping against each component's mean observed trajectory.
+
+    Parameters
+    ----------
+    n_reference : int
+        Number of reference samples per component, at evenly spaced phases in [0, 1]
+        (>= 2); the phase resolution is ``1 / (n_reference - 1)``.
+    step_pattern : {"symmetric", "asymmetric"}
+        See :mod:`mixip.plugins.dtw`; ``"asymmetric"`` cannot follow an observed agent more
+        than twice as fast as the reference.
+    window : float or None
+        Band half-width in phase units around the previous match (``None``: no band).
+    scale : {"auto", "none"}
+        ``"auto"`` divides each DOF by ``sqrt(var_tau(mean reading) + alpha)``, so DOFs
+        that move little do not dominate or vanish; ``"none"`` uses raw distances.
+    """
+
+    def __init__(self, n_reference: int = 200, *, step_pattern: str = "symmetric",
+                 window: float | None = None, scale: str = "auto") -> None:
+        self.n_reference = _check_int(n_reference, "n_reference", 2)
+        self.step_pattern = _check_choice(step_pattern, "step_pattern", STEP_PATTERNS)
+        if window is not None:
+            window = _check_number(window, "window", 0.0, 1.0, open_low=True)
+        self.window = window
+        self.scale = _check_choice(scale, "scale", ("auto", "none"))
+
+    def start(self, model: Any) -> DTWPhaseTracker:
+        """Return a fresh tracker for the fitted ``model``."""
+        return DTWPhaseTracker(model, self)
+
+    def params(self) -> dict[str, Any]:
+        """The constructor parameters (JSON-serialisable)."""
+        return {"n_reference": self.n_reference, "step_pattern": self.step_pattern,
+                "window": self.window, "scale": self.scale}
+
+
+@hookimpl
+def mixip_register_phase_estimators(registry) -> None:
+    """Register the particle-filter and DTW phase estimators."""
+    registry.add("particle", ParticlePhase,
+                 description="particle filter over phase and velocity (thesis §3.1.4)")
+    registry.add("dtw", DTWPhase,
+                 description="open-end DTW against each component's mean trajectory")
