@@ -324,6 +324,7 @@ class InteractionPrimitives:
         -------
         Prediction
         """
+        self._check_fitted("predict")
         posterior, ph = self._condition(observed_rows, phases)
         last = float(ph[-1]) if ph.size else float("nan")
         return self.predict_from(posterior, at, phase=last)
