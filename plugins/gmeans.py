@@ -7,6 +7,12 @@ Anderson-Darling test decides whether that projection is Gaussian.  A cluster wh
 is not Gaussian is replaced by its two children, and k-means is run again on all centres; the
 algorithm stops when no cluster splits.
 
+One change to the paper makes the test valid in high dimension (``D`` comparable with or larger
+than the cluster sizes, as for basis-weight vectors): each point is projected on the axis of the
+children computed *without that point* (:func:`_leave_one_out_projection`).  With the paper's
+in-sample projection, even one Gaussian blob in ``D = 200`` with 200 points is split into about
+13 clusters.
+
 This module imports only numpy at import time; scikit-learn and statsmodels are imported lazily.
 """
 
@@ -75,16 +81,16 @@ def _check_rng(rng: np.random.Generator | int) -> np.random.Generator:
     raise ValueError(f"rng must be a numpy.random.Generator or an int seed, got {rng!r}")
 
 
-def _kmeans(X: np.ndarray, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Lloyd k-means started from ``centers`` (deterministic); return ``(centers, labels)``."""
+def _kmeans(X: np.ndarray, centers: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Lloyd k-means started from ``centers``; return ``(centers, labels)``."""
     from sklearn.cluster import KMeans
 
-    model = KMeans(n_clusters=centers.shape[0], init=centers, n_init=1).fit(X)
+    model = KMeans(n_clusters=centers.shape[0], init=centers, n_init=1, random_state=seed).fit(X)
     return model.cluster_centers_, model.labels_
 
 
-def _split(points: np.ndarray) -> np.ndarray | None:
-    """Two child centres of a cluster by 2-means, or ``None`` if the cluster has no spread.
+def _split(points: np.ndarray, seed: int) -> np.ndarray | None:
+    """Labels in ``{0, 1}`` of a 2-means split of a cluster, or ``None`` if it has no spread.
 
     The children start at ``c +- s sqrt(2 lambda / pi)``, with ``s`` the unit principal
     component and ``lambda`` its eigenvalue (Hamerly & Elkan 2003, section 2.1): the means of
@@ -96,31 +102,61 @@ def _split(points: np.ndarray) -> np.ndarray | None:
     if eigenvalue <= 0.0:
         return None
     offset = Vt[0] * np.sqrt(2.0 * eigenvalue / np.pi)
-    children, _ = _kmeans(points, np.vstack([center + offset, center - offset]))
-    return children
+    _, labels = _kmeans(points, np.vstack([center + offset, center - offset]), seed)
+    return labels
 
 
-def _normality_p_value(points: np.ndarray, children: np.ndarray) -> float:
-    """Anderson-Darling p-value of the points projected on the line joining ``children``.
+def _leave_one_out_projection(
+    points: np.ndarray, labels: np.ndarray, children: np.ndarray
+) -> np.ndarray | None:
+    """Position of every point along the axis of the two children, the point left out.
 
-    ``x'_i = <x_i, v> / ||v||^2`` with ``v = c_1 - c_2``, standardised to zero mean and unit
-    variance (Hamerly & Elkan 2003, section 2, step 4), then tested with
-    ``statsmodels.stats.diagnostic.normal_ad``.  A projection without spread gives 1.
+    Hamerly & Elkan project ``x_i`` on ``v = c_1 - c_2`` (section 2, step 4).  Here ``v`` and
+    the midpoint ``m`` of the children are recomputed without ``x_i`` (an exact rank-one
+    downdate of its child's mean, ``O(n D)`` in all) and ``x'_i = <x_i - m, v> / ||v||^2``.  In
+    low dimension this changes ``x'_i`` by ``O(1 / n)``; in high dimension it removes the pull
+    ``||x_i - c||^2 / n_child ~ D sigma^2 / n_child`` of each point on its own child's centre,
+    which otherwise dominates the projection and makes even one Gaussian look bimodal.
+    Returns ``None`` when a child has fewer than 2 points.
+    """
+    sizes = np.bincount(labels, minlength=2)
+    if sizes.min() < 2:
+        return None
+    downdate = (points - children[labels]) / (sizes[labels] - 1)[:, None]
+    sign = np.where(labels == 0, 1.0, -1.0)[:, None]
+    axes = (children[0] - children[1]) - sign * downdate  # c_1 - c_2 without x_i
+    midpoints = children.mean(axis=0) - 0.5 * downdate
+    return np.einsum("nd,nd->n", points - midpoints, axes) / np.einsum("nd,nd->n", axes, axes)
+
+
+def _test_cluster(points: np.ndarray, seed: int) -> tuple[float, np.ndarray]:
+    """Anderson-Darling p-value of a cluster's 2-means projection, and the two children.
+
+    The projection (:func:`_leave_one_out_projection`) is standardised to zero mean and unit
+    variance (Hamerly & Elkan 2003, section 2, step 4) and tested with
+    ``statsmodels.stats.diagnostic.normal_ad``.  A cluster that cannot be split into two
+    children of at least 2 points, or whose projection has no spread, gives a p-value of 1.
+
+    Returns
+    -------
+    p_value : float
+        Probability of an Anderson-Darling statistic at least as large under normality.
+    children : ndarray, shape (2, n_features)
+        Means of the two 2-means children (meaningful only when ``p_value < 1``).
     """
     from statsmodels.stats.diagnostic import normal_ad
 
-    direction = children[0] - children[1]
-    norm2 = float(direction @ direction)
-    if norm2 == 0.0:
-        return 1.0
-    projected = points @ direction / norm2
-    spread = projected.std(ddof=1)
-    if spread == 0.0:
-        return 1.0
-    standardised = (projected - projected.mean()) / spread
+    labels = _split(points, seed)
+    if labels is None:
+        return 1.0, np.vstack([points[0], points[0]])
+    children = np.vstack([points[labels == child].mean(axis=0) for child in (0, 1)])
+    projected = _leave_one_out_projection(points, labels, children)
+    if projected is None or projected.std() == 0.0:
+        return 1.0, children
+    standardised = (projected - projected.mean()) / projected.std(ddof=1)
     with np.errstate(divide="ignore"):  # log(0) for extreme outliers: statistic inf, p-value 0
         _, p_value = normal_ad(standardised)
-    return float(p_value)
+    return float(p_value), children
 
 
 def _split_round(
@@ -130,25 +166,23 @@ def _split_round(
     significance: float,
     budget: int,
     min_samples: int,
+    seed: int,
 ) -> np.ndarray:
-    """Replace the non-Gaussian clusters by their children, most significant first.
+    """Replace the non-Gaussian clusters by their two children, most significant first.
 
     At most ``budget`` clusters split.  Clusters with fewer than ``min_samples`` points are kept.
     """
+    rows = [centers[k : k + 1] for k in range(centers.shape[0])]
     candidates = []
     for k in range(centers.shape[0]):
         points = X[labels == k]
-        if points.shape[0] < min_samples:
-            continue
-        children = _split(points)
-        if children is None:
-            continue
-        p_value = _normality_p_value(points, children)
-        if p_value < significance:  # reject normality: the cluster is split
-            candidates.append((p_value, k, children))
-    candidates.sort(key=lambda candidate: (candidate[0], candidate[1]))
-    splits = {k: children for _, k, children in candidates[:budget]}
-    rows = [splits.get(k, centers[k : k + 1]) for k in range(centers.shape[0])]
+        if points.shape[0] >= min_samples:
+            p_value, children = _test_cluster(points, seed)
+            if p_value < significance:  # normality rejected: split the cluster
+                candidates.append((p_value, k, children))
+    candidates.sort(key=lambda candidate: candidate[:2])
+    for _, k, children in candidates[:budget]:
+        rows[k] = children
     return np.vstack(rows)
 
 
@@ -180,8 +214,9 @@ def gmeans(
         Clusters with fewer points are never split, ``>= 8`` (below that the Anderson-Darling
         p-value is unreliable).
     rng : numpy.random.Generator or int
-        Seed source for the initial k-means (an int is passed to ``np.random.default_rng``);
-        the global numpy state is never used.  A fixed seed gives a deterministic result.
+        Source of the ``random_state`` passed to scikit-learn's ``KMeans`` (an int is passed to
+        ``np.random.default_rng``); the global numpy state is never used.  Every k-means run is
+        started from given centres (the principal-axis split), so the result is deterministic.
 
     Returns
     -------
@@ -190,23 +225,20 @@ def gmeans(
 
     Notes
     -----
-    The normality test is done on a one-dimensional projection, so it is as cheap in
-    ``D = 300`` as in ``D = 2``.  With far fewer points per cluster than dimensions, 2-means
-    over-fits the noise and the projection looks bimodal even for one Gaussian cluster; use
-    G-means on the leading principal components of such data.
+    Each round costs one SVD and one 2-means per cluster plus one k-means on all centres; the
+    normality test itself is one-dimensional.  G-means never merges clusters: when an early
+    2-means cut runs through a blob, its two halves can survive as two clusters (seen with 5
+    blobs crowded in ``D = 2``).
     """
     X, budget = _check_inputs(X, significance, max_components, min_samples)
-    rng = _check_rng(rng)
-    from sklearn.cluster import KMeans
-
-    seed = int(rng.integers(np.iinfo(np.int32).max))
-    model = KMeans(n_clusters=1, n_init=1, random_state=seed).fit(X)
-    centers, labels = model.cluster_centers_, model.labels_
+    seed = int(_check_rng(rng).integers(np.iinfo(np.int32).max))
+    centers = X.mean(axis=0, keepdims=True)  # k-means with k = 1 (H&E step 1)
+    labels = np.zeros(X.shape[0], dtype=int)
     while True:
         split = _split_round(
-            X, centers, labels, significance, budget - centers.shape[0], min_samples
+            X, centers, labels, significance, budget - centers.shape[0], min_samples, seed
         )
         if split.shape[0] == centers.shape[0]:
             break
-        centers, labels = _kmeans(X, split)  # refine all centres (H&E step 2)
+        centers, labels = _kmeans(X, split, seed)  # refine all centres (H&E step 2)
     return GMeansResult(n_components=centers.shape[0], labels=labels, centers=centers)

@@ -190,6 +190,8 @@ def lowrank_gaussian_logpdf(
     ndarray, shape (n_samples,)
         ``log N(x_n; mean, sigma2 I + W W^T)`` for every row of ``X``.
     """
+    if not sigma2 > 0.0:
+        raise ValueError(f"sigma2 must be > 0, got {sigma2}")
     X = np.atleast_2d(np.asarray(X, dtype=float))
     W = np.asarray(W, dtype=float)
     n_features, latent_dim = W.shape

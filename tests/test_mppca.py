@@ -77,6 +77,11 @@ def test_lowrank_logpdf_rank_deficient_factor():
     )
 
 
+def test_lowrank_logpdf_rejects_zero_noise():
+    with pytest.raises(ValueError, match="sigma2 must be > 0, got 0.0"):
+        lowrank_gaussian_logpdf(np.zeros((1, 3)), np.zeros(3), np.ones((3, 1)), 0.0)
+
+
 def test_mppca_log_prob_matches_dense():
     rng = np.random.default_rng(0)
     X, _ = clustered_data(rng, 20, 12, 3, separation=3.0)
