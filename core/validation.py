@@ -70,10 +70,17 @@ def check_positive_float(value: Any, name: str, *, allow_zero: bool = False) -> 
     return float(value)
 
 
-def as_generator(rng: Any) -> np.random.Generator:
-    """Return a ``numpy.random.Generator`` from a Generator, an int seed or ``None``."""
+def as_generator(rng: Any, *, allow_none: bool = True) -> np.random.Generator:
+    """Return a ``numpy.random.Generator`` from a Generator, an int seed or ``None``.
+
+    With ``allow_none=False`` an explicit Generator or seed is required (no fresh entropy).
+    """
     if isinstance(rng, np.random.Generator):
         return rng
-    if rng is None or (isinstance(rng, numbers.Integral) and not isinstance(rng, bool)):
-        return np.random.default_rng(rng)
-    raise ValueError(f"rng must be a numpy.random.Generator, an int seed or None, got {rng!r}")
+    if isinstance(rng, numbers.Integral) and not isinstance(rng, bool):
+        return np.random.default_rng(int(rng))
+    if rng is None and allow_none:
+        return np.random.default_rng()
+    accepted = "an int seed or None" if allow_none else "or an int seed"
+    sep = ", " if allow_none else " "
+    raise ValueError(f"rng must be a numpy.random.Generator{sep}{accepted}, got {rng!r}")

@@ -13,7 +13,8 @@ children computed *without that point* (:func:`_leave_one_out_projection`).  Wit
 in-sample projection, even one Gaussian blob in ``D = 200`` with 200 points is split into about
 13 clusters.
 
-This module imports only numpy at import time; scikit-learn and statsmodels are imported lazily.
+This module imports only numpy (and mixip core) at import time; scikit-learn and
+statsmodels are imported lazily.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ from dataclasses import dataclass
 from numbers import Integral
 
 import numpy as np
+
+from mixip.validation import as_generator
 
 __all__ = ["GMeansResult", "gmeans"]
 
@@ -71,14 +74,6 @@ def _check_inputs(
         raise ValueError(f"max_components must be None or an integer >= 1, got {max_components!r}")
     return X, int(max_components)
 
-
-def _check_rng(rng: np.random.Generator | int) -> np.random.Generator:
-    """Return a ``Generator``; an integer seed is converted with ``np.random.default_rng``."""
-    if isinstance(rng, np.random.Generator):
-        return rng
-    if isinstance(rng, Integral) and not isinstance(rng, bool):
-        return np.random.default_rng(int(rng))
-    raise ValueError(f"rng must be a numpy.random.Generator or an int seed, got {rng!r}")
 
 
 def _kmeans(X: np.ndarray, centers: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -231,7 +226,7 @@ def gmeans(
     blobs crowded in ``D = 2``).
     """
     X, budget = _check_inputs(X, significance, max_components, min_samples)
-    seed = int(_check_rng(rng).integers(np.iinfo(np.int32).max))
+    seed = int(as_generator(rng, allow_none=False).integers(np.iinfo(np.int32).max))
     centers = X.mean(axis=0, keepdims=True)  # k-means with k = 1 (H&E step 1)
     labels = np.zeros(X.shape[0], dtype=int)
     while True:

@@ -27,6 +27,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.special import logsumexp
 
+from mixip.validation import as_generator
+
 __all__ = [
     "MPPCAConvergenceWarning",
     "MPPCAResult",
@@ -139,14 +141,6 @@ def _check_int(name: str, value: object, low: int, high: int | None = None, what
         raise ValueError(f"{name} must be < {what} ({high}), got {value}")
     return int(value)
 
-
-def _check_rng(rng: np.random.Generator | int) -> np.random.Generator:
-    """Return a ``Generator``; an integer seed is converted with ``np.random.default_rng``."""
-    if isinstance(rng, np.random.Generator):
-        return rng
-    if isinstance(rng, Integral) and not isinstance(rng, bool):
-        return np.random.default_rng(int(rng))
-    raise ValueError(f"rng must be a numpy.random.Generator or an int seed, got {rng!r}")
 
 
 def _check_positive(name: str, value: float, allow_zero: bool = False) -> float:
@@ -568,7 +562,7 @@ def fit_mppca(
             f"got {n_components}"
         )
     latent_dim = _check_int("latent_dim", latent_dim, 1, n_features, "the dimension D")
-    rng = _check_rng(rng)
+    rng = as_generator(rng, allow_none=False)
     max_iter = _check_int("max_iter", max_iter, 1)
     tol = _check_positive("tol", tol, allow_zero=True)
     floor = _check_positive("min_noise_variance", min_noise_variance)
