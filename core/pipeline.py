@@ -57,6 +57,8 @@ class StepContext:
     command : ndarray, shape (Q,), or None
         Command for the controlled DOFs (the predicted position at the current phase).
     command_cov : ndarray, shape (Q, Q), or None
+    basis_row : ndarray, shape (N,), or None
+        Basis at the reading's phase, set by the condition handler.
     halted : bool
     reason : str or None
     extras : dict
@@ -71,6 +73,7 @@ class StepContext:
     estimate: PhaseEstimate | None = None
     command: np.ndarray | None = None
     command_cov: np.ndarray | None = None
+    basis_row: np.ndarray | None = None
     halted: bool = False
     reason: str | None = None
     extras: dict[str, Any] = field(default_factory=dict)
@@ -232,8 +235,9 @@ class Condition(_Handler):
 
     def __call__(self, ctx: StepContext) -> None:
         s = self.session
-        phi = s.model.basis_(np.array([ctx.estimate.phase]))[0]
-        s.posterior = s.posterior.condition_reading(phi, ctx.z, s.model.observation_noise_)
+        ctx.basis_row = s.model.basis_(np.array([ctx.estimate.phase]))[0]
+        s.posterior = s.posterior.condition_reading(ctx.basis_row, ctx.z,
+                                                    s.model.observation_noise_)
 
 
 class Command(_Handler):
@@ -244,7 +248,9 @@ class Command(_Handler):
     def __call__(self, ctx: StepContext) -> None:
         s = self.session
         target = min(ctx.estimate.phase + s.lookahead, 1.0)
-        ctx.command, ctx.command_cov = s.command_at(target)
+        same = target == ctx.estimate.phase and ctx.basis_row is not None
+        ctx.command, ctx.command_cov = s.command_at(target,
+                                                    basis_row=ctx.basis_row if same else None)
 
 
 class Safety(_Handler):
@@ -390,14 +396,16 @@ class Session:
         self._resid_flat = reg.residual_cov.reshape(k, q * n_b * q, n_b)
         self._mean_c = reg.mean_c.reshape(k, q, n_b)
 
-    def command_at(self, phase: float) -> tuple[np.ndarray, np.ndarray]:
+    def command_at(self, phase: float, *, basis_row: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
         """Predicted mean ``(Q,)`` and covariance ``(Q, Q)`` of the controlled DOFs at ``phase``.
 
         Uses ``Phi_c A`` (shape ``(Q, M)``) instead of the full weight covariance, so a
-        command costs ``O(K Q M^2)`` rather than ``O(K Mc^3)``.
+        command costs ``O(K Q M^2)`` rather than ``O(K Mc^3)``. ``basis_row`` (shape
+        ``(N,)``), when given, is the basis at ``phase`` already evaluated by the caller.
         """
         m = self.model
-        phi = m.basis_(np.array([phase]))[0]
+        phi = m.basis_(np.array([phase]))[0] if basis_row is None else basis_row
         post = self.posterior
         reg = m._regression
         proj = phi @ self._gain_blocks                                 # (K, Q, M)
