@@ -4,21 +4,22 @@ The Gaussian posterior is exact for the model, but the model is learned from a f
 demonstrations: with fewer demonstrations than weights the regression of the controlled
 weights on the observed ones fits the training set better than it predicts a new one, and
 the band comes out too narrow, more so as more is observed. Calibration measures that on
-the training demonstrations themselves and widens the band to match.
+the training demonstrations themselves and rescales the band to match.
 
 For ``folds`` splits of the training demonstrations, a copy of the model (same settings,
 no calibration) is fitted on the other folds, and up to ``max_held_out`` held-out
 demonstrations are predicted after observing the fractions ``ANCHORS`` of the observed
 agent's movement, with the model's own phase estimator (the true phases when it is
-``"known"``). For each anchor ``a`` and controlled DOF ``d``, the scale ``s[a, d] >= 1``
+``"known"``). For each anchor ``a`` and controlled DOF ``d``, the scale ``s[a, d] > 0``
 is the smallest factor of the posterior variance ``v`` for which the 95 % band of readings,
 ``mean -/+ 1.96 sqrt(s v + alpha)`` (:meth:`~mixip.Prediction.band`), holds 95 % of the
 held-out truth (found by bisection: the coverage grows with ``s``). Online, the
 scale at the last observed phase is interpolated linearly between anchors, and the
 controlled weights' covariance is scaled per DOF, ``S -> D S D`` with
 ``D = diag(sqrt(s_d))`` over each DOF's ``N`` weights: the mean is unchanged, and samples,
-bands and commands widen together. Scales below one are not applied: calibration only
-ever widens the band.
+bands and commands widen (or narrow) together. A scale below one narrows a band that the
+held-out truth shows to be too wide (the covariance regularisation chosen for the mean can
+leave the posterior conservative).
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ class Calibration:
     phases : ndarray, shape (A,)
         Increasing anchor phases in [0, 1].
     scales : ndarray, shape (A, Q)
-        Variance factor (>= 1) of each controlled DOF at each anchor.
+        Variance factor (> 0) of each controlled DOF at each anchor.
     """
 
     phases: np.ndarray
@@ -60,8 +61,8 @@ class Calibration:
         if len(a) != 1 or np.ndim(self.scales) != 2 or np.shape(self.scales)[0] != a[0]:
             raise ValueError(f"calibration phases {np.shape(self.phases)} and scales "
                              f"{np.shape(self.scales)} do not match; expected (A,) and (A, Q)")
-        if np.any(np.diff(self.phases) <= 0) or np.any(self.scales < 1.0):
-            raise ValueError("calibration phases must increase and scales must be >= 1")
+        if np.any(np.diff(self.phases) <= 0) or not np.all(self.scales > 0.0):
+            raise ValueError("calibration phases must increase and scales must be > 0")
 
     def at(self, phase: float) -> np.ndarray:
         """Variance scales ``(Q,)`` after observing up to ``phase`` (``nan``: nothing seen).
@@ -119,7 +120,10 @@ def cross_validated_calibration(model: InteractionPrimitives, demos: Demonstrati
     fold_of = np.empty(n, dtype=int)
     fold_of[order] = np.arange(n) % folds
     per_fold = max(1, max_held_out // folds)
-    params = {**model.get_params(), "calibration": None}
+    # the folds use the model's own (resolved) weight-distribution estimator, so a floor
+    # chosen by cross-validation is the one calibrated, not each fold's own choice
+    params = {**model.get_params(), "calibration": None,
+              "mixture": model.backends_["mixture"][1], "mixture_params": None}
     errors: list[list[np.ndarray]] = [[] for _ in ANCHORS]
     variances: list[list[np.ndarray]] = [[] for _ in ANCHORS]
     noise = []
@@ -149,13 +153,16 @@ def cross_validated_calibration(model: InteractionPrimitives, demos: Demonstrati
 
 def _coverage_scale(err: np.ndarray, var: np.ndarray, alpha: float,
                     level: float = 0.95) -> float:
-    """Smallest ``s >= 1`` with ``mean(|err| <= 1.96 sqrt(s var + alpha)) >= level``."""
+    """Smallest ``s`` in ``[2^-30, 2^60]`` with ``mean(|err| <= 1.96 sqrt(s v + a)) >= level``.
+
+    Bisection on ``log2 s``: the coverage grows with ``s``.
+    """
     def covered(s: float) -> float:
         return float(np.mean(err ** 2 <= _Z95 ** 2 * (s * var + alpha)))
 
-    if covered(1.0) >= level:
-        return 1.0
-    low, high = 0.0, 1.0                                  # log2 of the scale
+    low, high = -30.0, 0.0                                # log2 of the scale
+    if covered(2.0 ** low) >= level:
+        return float(2.0 ** low)
     while covered(2.0 ** high) < level and high < 60:
         low, high = high, high + 4.0
     for _ in range(40):

@@ -11,11 +11,18 @@ from .agents import Agent, DemonstrationSet
 from .calibration import Calibration, check_calibration, cross_validated_calibration
 from .chain import check_plan, compose_links, fit_links, is_single_link
 from .errors import NotFittedError
-from .fitting import fit_weights
-from .gaussian import BlockPosterior, Regression, mixture_moments, trajectory_moments
+from .fitting import WeightFit, fit_weights
+from .gaussian import (
+    BlockPosterior,
+    Regression,
+    component_log_densities,
+    mixture_moments,
+    trajectory_moments,
+)
 from .interfaces import Link, WeightMixture
 from .prediction import Prediction
 from .registry import default_registries
+from .regularisation import FALLBACK_FLOOR, cross_validated_floor
 from .validation import as_finite_array, as_generator, check_int, check_positive_float
 
 if TYPE_CHECKING:
@@ -91,6 +98,13 @@ class InteractionPrimitives:
         (length - 1)``); ``None`` for a model loaded from a file that did not store them.
     calibration_ : Calibration or None
         The variance scales of ``calibration="cv"``.
+    covariance_floor_ : float or None
+        The relative covariance floor in use (chosen by cross-validation when the mixture
+        estimator's ``covariance_floor`` is ``"cv"``, the default); ``None`` for an
+        estimator without one.
+    floor_errors_ : ndarray, shape (n_candidates, 3), or None
+        The cross-validated prediction error of every candidate floor at 30 / 50 / 80 %
+        observed (:func:`mixip.regularisation.cross_validated_floor`), when one was chosen.
     """
 
     def __init__(self, observed: str | None = None, *, basis: Any = "gaussian",
@@ -189,6 +203,8 @@ class InteractionPrimitives:
         basis = built["basis"][1]
         wfit = fit_weights(demos, basis, ridge=self.ridge)
         rng = as_generator(self.random_state)
+        built["mixture"] = self._resolve_floor(built["mixture"], basis, wfit, demos,
+                                               labels_arr, rng)
         if is_single_link(links):
             link_mixtures = [built["mixture"][1].fit(wfit.weights, labels=labels_arr, rng=rng)]
         else:
@@ -200,6 +216,38 @@ class InteractionPrimitives:
             self.calibration_ = cross_validated_calibration(
                 self, demos, labels_arr, rng=as_generator(self.random_state))
         return self
+
+    def _resolve_floor(self, mixture: tuple[str, Any], basis: Any, wfit: WeightFit,
+                       demos: DemonstrationSet, labels: np.ndarray | None,
+                       rng: np.random.Generator) -> tuple[str, Any]:
+        """Replace the estimator's ``covariance_floor="cv"`` by the floor the data choose.
+
+        The floor is chosen by :func:`mixip.regularisation.cross_validated_floor` for the
+        observed agent against all controlled agents, within each task label or, for an
+        unsupervised mixture, within the components of a provisional fit with
+        :data:`~mixip.regularisation.FALLBACK_FLOOR`. Sets ``covariance_floor_`` and
+        ``floor_errors_``; an estimator with a numeric floor is returned as it is.
+        """
+        name, estimator = mixture
+        self.covariance_floor_ = getattr(estimator, "covariance_floor", None)
+        self.floor_errors_ = None
+        if self.covariance_floor_ != "cv":
+            return mixture
+        params = estimator.params()
+        groups = labels
+        if groups is None and name != "gaussian":
+            provisional = type(estimator)(**{**params, "covariance_floor": FALLBACK_FLOOR})
+            fitted = provisional.fit(wfit.weights, labels=None,
+                                     rng=np.random.default_rng(rng.integers(2**63)))
+            groups = np.argmax(component_log_densities(
+                wfit.weights, fitted.means, fitted.covariances), axis=1)
+        obs_dofs, ctl_dofs, _, _ = _dof_indices(demos.agents, self.observed, basis.n_basis)
+        weight_var = float(np.mean(np.var(wfit.weights, axis=0)))
+        alpha = self._noise(wfit.residual_var, obs_dofs, weight_var)
+        floor, errors = cross_validated_floor(list(demos), wfit.weights, basis, obs_dofs,
+                                              ctl_dofs, alpha, groups=groups)
+        self.covariance_floor_, self.floor_errors_ = floor, errors
+        return name, type(estimator)(**{**params, "covariance_floor": floor})
 
     def _set_fitted(self, agents: tuple[Agent, ...], built: dict[str, Any], links: list[Link],
                     weights: np.ndarray, residual_var: np.ndarray,
@@ -220,24 +268,11 @@ class InteractionPrimitives:
         mixture = (link_mixtures[0] if is_single_link(links)
                    else compose_links(link_mixtures, agents, links, n_b))
         self.mixture_ = mixture
-        dof_start, obs_dofs, ctl_dofs = 0, [], []
-        self.dof_names_ = []
-        for agent in agents:
-            dofs = list(range(dof_start, dof_start + agent.dofs))
-            (obs_dofs if agent.name == self.observed else ctl_dofs).extend(dofs)
-            self.dof_names_ += [f"{agent.name}[{i}]" for i in range(agent.dofs)]
-            dof_start += agent.dofs
-        self.observed_dofs_ = np.array(obs_dofs)
-        self.controlled_dofs_ = np.array(ctl_dofs)
-        self._obs_idx = (self.observed_dofs_[:, None] * n_b + np.arange(n_b)).ravel()
-        self._ctl_idx = (self.controlled_dofs_[:, None] * n_b + np.arange(n_b)).ravel()
-        if self.observation_noise is None:
-            alpha = float(np.mean(residual_var[self.observed_dofs_]))
-            scale = float(np.mean(np.diagonal(mixture.covariances, axis1=1, axis2=2)))
-            alpha = max(alpha, 1e-12 * max(scale, 1e-300), 1e-300)
-        else:
-            alpha = float(self.observation_noise)
-        self.observation_noise_ = alpha
+        self.dof_names_ = [f"{a.name}[{i}]" for a in agents for i in range(a.dofs)]
+        (self.observed_dofs_, self.controlled_dofs_, self._obs_idx,
+         self._ctl_idx) = _dof_indices(agents, self.observed, n_b)
+        scale = float(np.mean(np.diagonal(mixture.covariances, axis1=1, axis2=2)))
+        self.observation_noise_ = self._noise(residual_var, self.observed_dofs_, scale)
         low_rank = mixture.low_rank
         self._regression = Regression.from_joint(mixture.means, mixture.covariances,
                                                  self._obs_idx, self._ctl_idx, low_rank)
@@ -245,8 +280,15 @@ class InteractionPrimitives:
         self.observed_prior_ = BlockPosterior(
             mixture.means[:, self._obs_idx].copy(),
             np.array([c[o] for c in mixture.covariances]),
-            np.log(mixture.weights), len(obs_dofs),
+            np.log(mixture.weights), self.observed_dofs_.size,
             low_rank=None if low_rank is None else low_rank.take(self._obs_idx))
+
+    def _noise(self, residual_var: np.ndarray, obs_dofs: np.ndarray, scale: float) -> float:
+        """The ``alpha`` of eq. 3.22: given, or the observed DOFs' mean fit residual."""
+        if self.observation_noise is not None:
+            return float(self.observation_noise)
+        alpha = float(np.mean(residual_var[obs_dofs]))
+        return max(alpha, 1e-12 * max(scale, 1e-300), 1e-300)
 
     @property
     def is_fitted(self) -> bool:
@@ -408,6 +450,19 @@ class InteractionPrimitives:
         from .persistence import save_model
 
         save_model(self, path, overwrite=overwrite)
+
+
+def _dof_indices(agents: Sequence[Agent], observed: str | None, n_basis: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Observed and controlled DOFs, and their weight indices (DOF-major, eq. 3.4)."""
+    obs_dofs, ctl_dofs, start = [], [], 0
+    for agent in agents:
+        (obs_dofs if agent.name == observed else ctl_dofs).extend(
+            range(start, start + agent.dofs))
+        start += agent.dofs
+    obs, ctl = np.array(obs_dofs, dtype=int), np.array(ctl_dofs, dtype=int)
+    return (obs, ctl, (obs[:, None] * n_basis + np.arange(n_basis)).ravel(),
+            (ctl[:, None] * n_basis + np.arange(n_basis)).ravel())
 
 
 def _reshape_mixture(weights: np.ndarray, means: np.ndarray, covs: np.ndarray, n_at: int,

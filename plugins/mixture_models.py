@@ -2,7 +2,7 @@
 
 Both estimators cluster the demonstrations' weight vectors and return dense component
 covariances in the original weight units, regularised the same way as the single Gaussian
-(:func:`mixip.plugins.mixtures.regularised_covariance`), so the exact conditioning and
+(:func:`mixip.regularisation.regularised_covariance`), so the exact conditioning and
 log-space responsibilities of the core apply unchanged.
 
 The number of components ``n_components`` is an int or chosen from the data:
@@ -28,7 +28,8 @@ import numpy as np
 from mixip.gaussian import LowRank
 from mixip.hookspecs import hookimpl
 from mixip.interfaces import WeightMixture
-from mixip.validation import check_int, check_positive_float
+from mixip.regularisation import check_floor, resolved_floor
+from mixip.validation import check_int
 
 from .mixtures import GaussianWeights
 
@@ -129,7 +130,8 @@ def select_n_components(weights: np.ndarray, method: str, *, rng: np.random.Gene
 class _Selecting:
     """Shared parameter handling and the choice of ``K``."""
 
-    def __init__(self, n_components: int | str, covariance_floor: float, max_components: int,
+    def __init__(self, n_components: int | str, covariance_floor: str | float,
+                 max_components: int,
                  significance: float, cv_folds: int, n_jobs: int | None) -> None:
         if isinstance(n_components, str):
             if n_components not in _SELECTORS:
@@ -138,8 +140,7 @@ class _Selecting:
         else:
             check_int(n_components, "n_components", minimum=1)
         self.n_components = n_components
-        self.covariance_floor = check_positive_float(covariance_floor, "covariance_floor",
-                                                     allow_zero=True)
+        self.covariance_floor = check_floor(covariance_floor)
         self.max_components = check_int(max_components, "max_components", minimum=1)
         if not 0 < significance < 1:
             raise ValueError(f"significance must be in (0, 1), got {significance!r}")
@@ -191,8 +192,11 @@ class GaussianMixtureWeights(_Selecting):
     ----------
     n_components : int or {"gmeans", "bic", "cv"}
         Number of components, or how to choose it.
-    covariance_floor : float
-        Relative diagonal floor of each covariance.
+    covariance_floor : "cv" or float
+        Relative diagonal floor of each covariance; ``"cv"`` (default): chosen by
+        :meth:`InteractionPrimitives.fit <mixip.InteractionPrimitives.fit>` by
+        cross-validated prediction error within the components
+        (:func:`mixip.regularisation.cross_validated_floor`).
     max_components : int
         Largest ``K`` considered when choosing.
     significance : float
@@ -207,7 +211,7 @@ class GaussianMixtureWeights(_Selecting):
         EM iterations per restart.
     """
 
-    def __init__(self, n_components: int | str = "gmeans", covariance_floor: float = 0.05,
+    def __init__(self, n_components: int | str = "gmeans", covariance_floor: str | float = "cv",
                  max_components: int = 8, significance: float = 1e-4, cv_folds: int = 5,
                  n_jobs: int | None = None, n_init: int = 3, max_iter: int = 200) -> None:
         super().__init__(n_components, covariance_floor, max_components, significance,
@@ -229,7 +233,8 @@ class GaussianMixtureWeights(_Selecting):
         gm = GaussianMixture(k, covariance_type="full", reg_covar=1e-2, n_init=self.n_init,
                              max_iter=self.max_iter, init_params="kmeans",
                              random_state=_seed(rng)).fit(std)
-        return weighted_components(weights, gm.predict_proba(std), self.covariance_floor)
+        return weighted_components(weights, gm.predict_proba(std),
+                                   resolved_floor(self.covariance_floor))
 
 
 class MPPCAWeights(_Selecting):

@@ -12,37 +12,9 @@ import numpy as np
 
 from mixip.hookspecs import hookimpl
 from mixip.interfaces import WeightMixture
-from mixip.validation import check_positive_float
+from mixip.regularisation import check_floor, regularised_covariance, resolved_floor
 
-__all__ = ["GaussianWeights", "regularised_covariance"]
-
-
-def regularised_covariance(weights: np.ndarray, floor: float) -> np.ndarray:
-    """Sample covariance of the rows of ``weights`` with a relative diagonal floor.
-
-    ``Sigma = S + floor * diag(S) + eps I`` where ``S`` is the unbiased sample covariance
-    (eq. 3.7) and ``eps = 1e-10 * mean(diag(S))``. With fewer demonstrations than weights
-    ``S`` is singular (rank <= n_demos - 1); the floor, proportional to each weight's own
-    variance, makes it positive definite without mixing the scales of different DOFs and
-    keeps the posterior from being over-confident outside the span of the demonstrations.
-
-    Parameters
-    ----------
-    weights : ndarray, shape (n_demos, n_weights)
-    floor : float
-        Relative diagonal floor (>= 0).
-
-    Returns
-    -------
-    ndarray, shape (n_weights, n_weights)
-    """
-    n = weights.shape[0]
-    dev = weights - weights.mean(axis=0)
-    cov = dev.T @ dev / max(n - 1, 1)
-    diag = np.diag(cov).copy()
-    eps = 1e-10 * max(float(diag.mean()), 1e-300)
-    cov[np.diag_indices_from(cov)] += floor * diag + eps
-    return cov
+__all__ = ["GaussianWeights"]
 
 
 class GaussianWeights:
@@ -50,13 +22,16 @@ class GaussianWeights:
 
     Parameters
     ----------
-    covariance_floor : float
-        Relative diagonal floor of :func:`regularised_covariance`.
+    covariance_floor : "cv" or float
+        Relative diagonal floor of :func:`mixip.regularisation.regularised_covariance`.
+        ``"cv"`` (default): chosen by :meth:`InteractionPrimitives.fit
+        <mixip.InteractionPrimitives.fit>` from the data, by cross-validated prediction
+        error (:func:`mixip.regularisation.cross_validated_floor`); fitted on its own,
+        ``"cv"`` uses :data:`mixip.regularisation.FALLBACK_FLOOR`.
     """
 
-    def __init__(self, covariance_floor: float = 0.05) -> None:
-        self.covariance_floor = check_positive_float(covariance_floor, "covariance_floor",
-                                                     allow_zero=True)
+    def __init__(self, covariance_floor: str | float = "cv") -> None:
+        self.covariance_floor = check_floor(covariance_floor)
 
     def params(self) -> dict[str, Any]:
         """Keyword arguments that rebuild this estimator."""
@@ -73,7 +48,8 @@ class GaussianWeights:
                 raise ValueError(f"task label {lab} has {len(idx)} demonstration; each task "
                                  f"needs at least 2 to estimate a covariance")
         means = np.array([weights[idx].mean(axis=0) for idx in groups])            # eq. 3.6
-        covs = np.array([regularised_covariance(weights[idx], self.covariance_floor)
+        floor = resolved_floor(self.covariance_floor)
+        covs = np.array([regularised_covariance(weights[idx], floor)
                          for idx in groups])                                          # eq. 3.7
         alphas = np.array([len(idx) for idx in groups], dtype=float) / len(weights)
         return WeightMixture(alphas, means, covs)

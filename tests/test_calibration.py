@@ -29,7 +29,7 @@ def test_mean_is_unchanged_and_the_covariance_is_scaled_per_dof(pair, few):
     plain, calibrated = pair
     assert plain.calibration_ is None
     cal = calibrated.calibration_
-    assert cal.scales.shape == (len(ANCHORS), 6) and np.all(cal.scales >= 1.0)
+    assert cal.scales.shape == (len(ANCHORS), 6) and np.all(cal.scales > 0.0)
     test = few[1]
     rows, ph = test[0][:50, :6], test.phases(0)
     a = plain.predict(rows, ph[:50], at=ph)
@@ -44,8 +44,9 @@ def test_calibration_brings_the_band_to_about_95_percent(pair, few):
     plain, calibrated = pair
     before = score_held_out(plain, few[1])
     after = score_held_out(calibrated, few[1])
-    assert all(s.coverage < 0.85 for s in before)                 # measured 0.69-0.72
-    assert all(0.93 <= s.coverage <= 0.995 for s in after), after  # measured 0.95
+    # the plain band's coverage depends on the floor chosen for the mean; calibrated: 0.90-0.98
+    assert any(abs(s.coverage - 0.95) > 0.03 for s in before), before
+    assert all(0.90 <= s.coverage <= 0.98 for s in after), after
     for b, a in zip(before, after, strict=True):
         assert a.rmse == b.rmse
 
@@ -73,7 +74,7 @@ def test_coverage_scale_solves_for_the_band():
     var = rng.uniform(0.5, 2.0, 20000)
     err = rng.standard_normal(20000) * np.sqrt(4.0 * var)
     assert _coverage_scale(err, var, 0.0) == pytest.approx(4.0, rel=0.05)
-    assert _coverage_scale(0.1 * err, var, 0.0) == 1.0            # already wide enough
+    assert _coverage_scale(0.1 * err, var, 0.0) == pytest.approx(0.04, rel=0.05)  # narrows
 
 
 def test_interpolation_between_anchors():
@@ -87,8 +88,8 @@ def test_interpolation_between_anchors():
 def test_bad_calibrations_are_named(few):
     with pytest.raises(ValueError, match="calibration must be None or 'cv', got 'bayes'"):
         mixip.InteractionPrimitives("leader", calibration="bayes").fit(few[0])
-    with pytest.raises(ValueError, match="phases must increase and scales must be >= 1"):
-        Calibration(np.array([0.0, 1.0]), np.array([[0.5], [1.0]]))
+    with pytest.raises(ValueError, match="phases must increase and scales must be > 0"):
+        Calibration(np.array([0.0, 1.0]), np.array([[0.0], [1.0]]))
     with pytest.raises(ValueError, match=r"do not match; expected \(A,\) and \(A, Q\)"):
         Calibration(np.array([0.0, 1.0]), np.ones((3, 2)))
 

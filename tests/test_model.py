@@ -75,6 +75,8 @@ def test_predict_equals_dense_conditioning_of_all_weights(fitted, handover):
 
 
 def test_prediction_improves_on_the_prior_and_band_is_calibrated(fitted, handover):
+    calibrated = mixip.InteractionPrimitives(observed="leader", n_basis=10, calibration="cv",
+                                             random_state=0).fit(handover.subset(range(40)))
     rmse_prior, rmse_half, inside = [], [], []
     for traj in handover[40:50]:
         ph = np.linspace(0, 1, len(traj))
@@ -83,10 +85,11 @@ def test_prediction_improves_on_the_prior_and_band_is_calibrated(fitted, handove
         half = fitted.predict(traj[: len(traj) // 2, :6], phases=ph[: len(traj) // 2], at=ph)
         rmse_prior.append(np.sqrt(np.mean((prior.mean - truth) ** 2)))
         rmse_half.append(np.sqrt(np.mean((half.mean - truth) ** 2)))
-        lo, hi = half.band()
+        lo, hi = calibrated.predict(traj[: len(traj) // 2, :6], phases=ph[: len(traj) // 2],
+                                    at=ph).band()
         inside.append(np.mean((truth >= lo) & (truth <= hi)))
     assert np.mean(rmse_half) < 0.6 * np.mean(rmse_prior)
-    assert 0.85 < np.mean(inside) <= 1.0
+    assert 0.90 <= np.mean(inside) <= 0.98
 
 
 def test_prediction_samples_follow_the_posterior(fitted, handover):

@@ -38,14 +38,15 @@ def test_ur5_files_load_with_their_rest_trimmed(ur5):
 
 
 def test_ur5_held_out_prediction(ur5):
-    """150 training, 25 held-out interactions (measured: RMSE 0.32x and 0.14x the prior's at
-    30 % and 80 % observed, band coverage 89 % and 93 %; with only 60 training interactions
-    coverage falls to 77-82 %: the band is over-confident when demonstrations are few)."""
-    model = mixip.InteractionPrimitives("UR5l", n_basis=15).fit(ur5.subset(range(150)))
+    """150 training, 25 held-out interactions: the mean well below the prior's error, and the
+    band calibrated by cross-validation holding 90-98 % of the truth (the exact posterior's
+    band holds 84 % at 30 % observed with the cross-validated floor)."""
+    model = mixip.InteractionPrimitives("UR5l", n_basis=15, calibration="cv",
+                                        random_state=0).fit(ur5.subset(range(150)))
     scores = score_held_out(model, ur5.subset(range(175, 200)), fractions=(0.3, 0.8))
     for s in scores:
         assert s.rmse < 0.35 * s.rmse_prior, s
-        assert 0.85 <= s.coverage <= 0.99, s
+        assert 0.90 <= s.coverage <= 0.98, s
     assert scores[1].rmse < 0.6 * scores[0].rmse
 
 

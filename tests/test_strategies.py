@@ -7,8 +7,8 @@ import mixip
 from mixip.chain import compose_links
 from mixip.datasets import synthetic_bucket_brigade
 from mixip.interfaces import Link, WeightMixture
-from mixip.plugins.mixtures import regularised_covariance
 from mixip.plugins.strategies import OneToOne
+from mixip.regularisation import regularised_covariance
 
 N_BASIS = 8
 FLOOR = 0.05
@@ -24,7 +24,8 @@ def brigade():
 def chain(brigade):
     _, train = brigade
     return mixip.InteractionPrimitives("agent0", n_basis=N_BASIS, strategy="one-to-one",
-                                       observation_noise=1e-4).fit(train)
+                                       observation_noise=1e-4,
+                                       mixture_params={"covariance_floor": FLOOR}).fit(train)
 
 
 def _span(agent: int, dofs: int = 2) -> slice:

@@ -1,0 +1,280 @@
+r"""The weight covariance's regularisation, chosen from the data by held-out prediction error.
+
+With fewer demonstrations than weights (40 demonstrations, 180 weights) the sample
+covariance ``S`` (eq. 3.7) is singular. mixip regularises it with a relative diagonal floor,
+
+.. math::  \Sigma(\lambda) = S + \lambda \operatorname{diag}(S) + \epsilon I,
+
+(:func:`regularised_covariance`) and, by default
+(``covariance_floor="cv"``), chooses ``lambda`` from :data:`FLOOR_GRID` by K-fold
+cross-validation of the job the model is for: every held-out demonstration is observed up
+to 30, 50 and 80 % of its length at its true phases, the controlled agents' remaining
+trajectory is predicted by exact conditioning (eq. 3.23-3.26) under ``Sigma(lambda)`` of
+the other folds, and the ``lambda`` of least mean squared error wins. The band is a separate
+job (``calibration="cv"``); choosing ``lambda`` by held-out *likelihood* instead picks
+3-30x larger floors that cost accuracy of the mean (see ``docs/theory.md``).
+
+Prefixes are summarised exactly. With the reduced QR factorisation ``Phi_p = Q R`` of
+the prefix's basis rows, a prefix ``Y_p = Phi_p W_o + E`` (``n_p`` readings) is
+equivalent, for every Gaussian prior over ``w_o``, to the ``P min(n_p, N)`` pseudo-readings
+``z = (I_P kron R) w_o + e`` with ``z = Q^T Y_p`` and ``e ~ N(0, alpha I)`` (a
+sufficient statistic), and the squared error of the remaining readings needs only their
+Gram matrix and cross-products; so one held-out prediction costs a solve of size ``P N``
+whatever the length of the demonstration.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .validation import check_positive_float
+
+__all__ = ["FLOOR_GRID", "FRACTIONS", "FALLBACK_FLOOR", "TIE", "PrefixStats", "check_floor",
+           "cross_validated_floor",
+           "prefix_prediction_errors", "prefix_stats", "regularised_covariance",
+           "resolved_floor"]
+
+#: Candidate relative floors ``lambda`` of the cross-validation.
+FLOOR_GRID = (0.0, 1e-4, 1e-3, 1e-2, 0.1)
+#: Observed fractions at which the held-out prediction is scored.
+FRACTIONS = (0.3, 0.5, 0.8)
+#: Relative margin within which a smaller floor is preferred to the best-scoring one.
+TIE = 0.01
+#: Floor used when no task has the 3 demonstrations a cross-validation needs.
+FALLBACK_FLOOR = 1e-3
+_MAX_FOLDS = 5
+_MAX_SCORED = 40  # held-out demonstrations scored in all, at most (large sets)
+
+
+def check_floor(value: Any, name: str = "covariance_floor") -> str | float:
+    """Return ``"cv"`` or ``value`` as a finite float ``>= 0``; anything else raises."""
+    if isinstance(value, str):
+        if value != "cv":
+            raise ValueError(f"{name} must be 'cv' or a finite number >= 0, got {value!r}")
+        return value
+    return check_positive_float(value, name, allow_zero=True)
+
+
+def resolved_floor(value: str | float) -> float:
+    """The floor an estimator fitted on its own uses: ``value``, or for ``"cv"`` the fallback.
+
+    The cross-validation needs the demonstrations, which only :meth:`InteractionPrimitives.fit
+    <mixip.InteractionPrimitives.fit>` has; an estimator fitted alone uses
+    :data:`FALLBACK_FLOOR`.
+    """
+    return FALLBACK_FLOOR if value == "cv" else float(value)
+
+
+def regularised_covariance(weights: np.ndarray, floor: float) -> np.ndarray:
+    """Sample covariance of the rows of ``weights`` with a relative diagonal floor.
+
+    ``Sigma = S + floor * diag(S) + eps I`` where ``S`` is the unbiased sample covariance
+    (eq. 3.7) and ``eps = 1e-10 * mean(diag(S))``. With fewer demonstrations than weights
+    ``S`` is singular (rank <= n_demos - 1); the floor, proportional to each weight's own
+    variance, makes it positive definite without mixing the scales of different DOFs.
+
+    Parameters
+    ----------
+    weights : ndarray, shape (n_demos, n_weights)
+    floor : float
+        Relative diagonal floor (>= 0).
+
+    Returns
+    -------
+    ndarray, shape (n_weights, n_weights)
+    """
+    n = weights.shape[0]
+    dev = weights - weights.mean(axis=0)
+    cov = dev.T @ dev / max(n - 1, 1)
+    diag = np.diag(cov).copy()
+    eps = 1e-10 * max(float(diag.mean()), 1e-300)
+    cov[np.diag_indices_from(cov)] += floor * diag + eps
+    return cov
+
+
+@dataclass(frozen=True)
+class PrefixStats:
+    """Sufficient statistics of one demonstration's prefix and remainder at one fraction.
+
+    Attributes
+    ----------
+    lt : ndarray, shape (r, N)
+        ``R`` of the reduced QR factorisation ``Phi_p = Q R`` (``r = min(n_p, N)``), so
+        ``R^T R = Phi_p^T Phi_p``; never inverted.
+    z : ndarray, shape (P r,)
+        Pseudo-readings ``Q^T Y_p`` of the observed DOFs, DOF-major.
+    g_r : ndarray, shape (N, N)
+        ``Phi_r^T Phi_r`` of the remaining readings.
+    b_r : ndarray, shape (Q, N)
+        ``(Phi_r^T Y_r)^T`` of the controlled DOFs.
+    yy : float
+        ``||Y_r||^2`` of the controlled DOFs.
+    count : int
+        Number of remaining controlled samples ``n_r Q``.
+    """
+
+    lt: np.ndarray
+    z: np.ndarray
+    g_r: np.ndarray
+    b_r: np.ndarray
+    yy: float
+    count: int
+
+
+def prefix_stats(traj: np.ndarray, basis: Any, obs_dofs: np.ndarray, ctl_dofs: np.ndarray,
+                 fractions: Sequence[float] = FRACTIONS) -> list[PrefixStats]:
+    """:class:`PrefixStats` of a demonstration (shape (n_steps, D)) at each fraction."""
+    length = traj.shape[0]
+    phi = basis(np.linspace(0.0, 1.0, length))
+    out = []
+    for frac in fractions:
+        n_obs = min(max(1, int(round(frac * length))), length - 1)
+        p_p, p_r = phi[:n_obs], phi[n_obs:]
+        q_p, r_p = np.linalg.qr(p_p)                 # Phi_p = Q R, so Phi_p^T Phi_p = R^T R
+        z = (q_p.T @ traj[:n_obs][:, obs_dofs]).T.ravel()
+        y_r = traj[n_obs:][:, ctl_dofs]
+        out.append(PrefixStats(r_p, z, p_r.T @ p_r, (p_r.T @ y_r).T,
+                               float(np.sum(y_r * y_r)), y_r.size))
+    return out
+
+
+def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
+                             stats: list[list[PrefixStats]], obs_idx: np.ndarray,
+                             ctl_idx: np.ndarray, alphas: np.ndarray, floors: np.ndarray
+                             ) -> np.ndarray:
+    """Squared error of the predicted remaining controlled readings, per candidate.
+
+    The prefix ``Y_p = Phi_p W_o + E`` is equivalent, for every Gaussian prior over
+    ``w_o``, to the pseudo-readings ``z = M w_o + e``, ``M = I_P kron R``,
+    ``e ~ N(0, alpha I)`` (a sufficient statistic), so the posterior mean of eq. 3.25 is
+    ``mu_c + Sigma_co M^T (M Sigma_oo M^T + floor M diag(Sigma_oo) M^T + alpha I)^{-1}
+    (z - M mu_o)``. The floor leaves ``Sigma_co`` unchanged, so ``Sigma_co M^T`` and
+    ``M Sigma_oo M^T`` are formed once per prefix and the candidates are solved in one batch.
+
+    Parameters
+    ----------
+    mean : ndarray, shape (D N,)
+    cov : ndarray, shape (D N, D N)
+        The prior over all weights, before the floor.
+    stats : list (n) of list (n_fractions) of PrefixStats
+        Of each held-out demonstration (:func:`prefix_stats`).
+    obs_idx, ctl_idx : ndarray of int
+        Weight indices of the observed and controlled DOFs.
+    alphas, floors : ndarray, shape (n_candidates,)
+        Observation noise variance (eq. 3.22) and relative floor of each candidate.
+
+    Returns
+    -------
+    ndarray, shape (n_candidates, n_fractions)
+        Summed over the held-out demonstrations: each one's mean squared error of the
+        remaining controlled readings.
+    """
+    n_basis = stats[0][0].lt.shape[1] if stats else 1
+    p = obs_idx.size // n_basis
+    q = ctl_idx.size // n_basis
+    s_oo = cov[np.ix_(obs_idx, obs_idx)]
+    s_co = cov[np.ix_(ctl_idx, obs_idx)]
+    floor_diag = np.diag(s_oo).copy()
+    mu_o, mu_c = mean[obs_idx], mean[ctl_idx]
+    out = np.zeros((alphas.size, len(stats[0]) if stats else 0))
+    eye_p = np.eye(p)
+    for demo in stats:
+        for f, st in enumerate(demo):
+            m = np.kron(eye_p, st.lt)                  # pseudo-readings z = M w_o (eq. 3.21)
+            m_s_m = m @ s_oo @ m.T
+            m_d_m = (m * floor_diag) @ m.T
+            gain_t = s_co @ m.T                        # Sigma_co M^T (eq. 3.25)
+            innov = st.z - m @ mu_o
+            system = (m_s_m + floors[:, None, None] * m_d_m
+                      + alphas[:, None, None] * np.eye(m.shape[0]))   # (n_cand, Pr, Pr)
+            sol = np.linalg.solve(system, np.broadcast_to(
+                innov[:, None], (alphas.size, innov.size, 1)))[..., 0]
+            w_c = (mu_c + sol @ gain_t.T).reshape(alphas.size, q, n_basis)
+            sq = (np.einsum("jqa,ab,jqb->j", w_c, st.g_r, w_c)
+                  - 2.0 * np.einsum("jqa,qa->j", w_c, st.b_r) + st.yy)
+            out[:, f] += sq / st.count
+    return out
+
+
+def cross_validated_floor(trajectories: Sequence[np.ndarray], weights: np.ndarray,
+                          basis: Any, obs_dofs: np.ndarray, ctl_dofs: np.ndarray, alpha: float,
+                          *, floors: Sequence[float] = FLOOR_GRID,
+                          groups: np.ndarray | None = None,
+                          rng: np.random.Generator | None = None
+                          ) -> tuple[float, np.ndarray]:
+    """Choose the relative covariance floor by held-out prediction error.
+
+    K-fold (at most 5, stratified by task) cross-validation: each held-out demonstration is
+    observed up to 30, 50 and 80 % at its true phases and its remaining controlled readings
+    are predicted by exact conditioning on the other folds' Gaussian
+    (:func:`prefix_prediction_errors`). Each candidate is scored by its mean log error
+    relative to the best at each fraction (so the large errors of short prefixes do not
+    decide alone); the least floor within :data:`TIE` (1 %) of the best score wins, so a
+    floor that the held-out error cannot tell from a smaller one is not paid for in bias.
+
+    Parameters
+    ----------
+    trajectories : sequence of ndarray, shape (n_steps, D)
+        The training demonstrations.
+    weights : ndarray, shape (n_demos, D N)
+        Their weights (eq. 3.4).
+    basis : Basis
+    obs_dofs, ctl_dofs : ndarray of int
+        Observed and controlled DOF columns.
+    alpha : float
+        Observation noise variance (eq. 3.22) used for conditioning.
+    floors : sequence of float
+        Candidate relative floors.
+    groups : ndarray of int, shape (n_demos,), optional
+        Task labels: each task is centred on its own mean and gets its own covariance, so
+        the floor is chosen for the within-task covariances of a mixture. Tasks of fewer
+        than 3 demonstrations are not scored; with none left the floor is
+        :data:`FALLBACK_FLOOR`.
+    rng : Generator, optional
+        Shuffles the fold assignment (default: a fixed order).
+
+    Returns
+    -------
+    floor : float
+    errors : ndarray, shape (len(floors), len(FRACTIONS))
+        Cross-validated mean squared error of the remaining controlled readings of every
+        candidate at every fraction (``nan`` when no cross-validation was possible).
+    """
+    n_basis = basis.n_basis
+    grid = np.asarray(floors, dtype=float)
+    n = weights.shape[0]
+    groups = np.zeros(n, dtype=int) if groups is None else np.asarray(groups)
+    labels = [lab for lab in np.unique(groups) if np.sum(groups == lab) >= 3]
+    errors = np.zeros((grid.size, len(FRACTIONS)))
+    if not labels:
+        return FALLBACK_FLOOR, np.full_like(errors, np.nan)
+    n_folds = min(_MAX_FOLDS, min(int(np.sum(groups == lab)) for lab in labels))
+    order = np.arange(n) if rng is None else rng.permutation(n)
+    folds = np.full(n, -1)
+    for lab in labels:                         # stratified: every task in every fold
+        members = order[groups[order] == lab]
+        folds[members] = np.arange(members.size) % n_folds
+    obs_idx = (np.asarray(obs_dofs)[:, None] * n_basis + np.arange(n_basis)).ravel()
+    ctl_idx = (np.asarray(ctl_dofs)[:, None] * n_basis + np.arange(n_basis)).ravel()
+    per_fold = max(1, _MAX_SCORED // (n_folds * len(labels)))
+    alphas = np.full(grid.size, float(alpha))
+    n_scored = 0
+    for k in range(n_folds):
+        for lab in labels:
+            train = weights[(folds != k) & (groups == lab)]
+            test_idx = np.flatnonzero((folds == k) & (groups == lab))[:per_fold]
+            stats = [prefix_stats(trajectories[i], basis, obs_dofs, ctl_dofs)
+                     for i in test_idx]
+            n_scored += test_idx.size
+            errors += prefix_prediction_errors(
+                train.mean(axis=0), regularised_covariance(train, 0.0), stats, obs_idx,
+                ctl_idx, alphas, grid)
+    errors /= n_scored
+    score = np.mean(np.log(errors / errors.min(axis=0)), axis=1)
+    # the least floor within TIE of the best: a larger one must earn its bias
+    tied = np.flatnonzero(score <= score.min() + np.log1p(TIE))
+    return float(grid[tied[np.argmin(grid[tied])]]), errors

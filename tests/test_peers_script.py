@@ -1,0 +1,93 @@
+"""Smoke test of benchmarks/peers.py: a quick run on one small family member."""
+
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "peers.py"
+MIXIP_ROWS = ("mixip-known", "mixip-bip")
+
+
+@pytest.fixture(scope="module")
+def peers():
+    spec = importlib.util.spec_from_file_location("mixip_bench_peers", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module          # dataclasses look the module up by name
+    spec.loader.exec_module(module)
+    yield module
+    sys.modules.pop(spec.name, None)
+
+
+@pytest.fixture(scope="module")
+def result(peers):
+    return peers.run(["few"], n_test=2, quick=True, mixip_phase=("bip",),
+                     progress=lambda _msg: None)
+
+
+def _rows(result):
+    (one,) = result["sets"]
+    return one["rows"]
+
+
+def _check_row(row):
+    assert len(row["rmse_median"]) == 3
+    assert all(math.isfinite(v) and v > 0 for v in row["rmse_median"])
+    assert all(0.0 <= v <= 1.0 for v in row["coverage"])
+    assert math.isfinite(row["us_per_reading"]) and row["us_per_reading"] > 0
+    assert all(math.isfinite(v) for v in row["rmse_ratio"])
+    assert len(row["per_demo"]) == 2
+    if row["estimates_phase"]:
+        assert all(v is not None and math.isfinite(v) for v in row["phase_error_mean"])
+    else:
+        assert all(v is None for v in row["phase_error_mean"])
+
+
+def test_mixip_rows_are_finite(result):
+    rows = _rows(result)
+    assert result["sets"][0]["name"] == "few"
+    assert result["sets"][0]["n_test"] == 2
+    for key in (*MIXIP_ROWS, "dense-known"):
+        _check_row(rows[key])
+    assert rows["mixip-known"]["rmse_ratio"] == [1.0, 1.0, 1.0]
+    assert rows["mixip-known"]["time_ratio"] == 1.0
+    assert "few" in result["checks"]
+
+
+def test_report_and_json(peers, result):
+    text = peers.format_report(result)
+    assert "== few" in text and "mixip known" in text and "Summary" in text
+    json.dumps(peers._jsonable(result), allow_nan=False)
+
+
+def test_intprim_rows_are_finite(result):
+    reason = result["skipped"]["peers"].get("intprim")
+    if reason is not None:
+        pytest.skip(f"intprim is not available: {reason}")
+    rows = _rows(result)
+    for key in ("intprim-known", "intprim-ekf"):
+        _check_row(rows[key])
+        assert rows[key]["notes"]["multiplier"] in (1.0, 4.0, 16.0)
+
+
+def test_promp_row_is_finite(result):
+    pytest.importorskip("movement_primitives.promp",
+                        reason="movement_primitives is not installed")
+    assert "movement_primitives" not in result["skipped"]["peers"]
+    _check_row(_rows(result)["promp-known"])
+
+
+def test_missing_peer_is_skipped_with_a_reason(peers, tmp_path):
+    modules, reasons = peers.available_peers(tmp_path / "no-intprim-here")
+    assert "movement_primitives" in modules or "movement_primitives" in reasons
+    if "intprim" in reasons:
+        assert "cannot import intprim" in reasons["intprim"]
+
+
+def test_absent_recorded_data_is_skipped(peers, tmp_path):
+    sets, skipped = peers.load_sets([peers.UR5], 2, tmp_path, say=lambda _msg: None)
+    assert sets == []
+    assert "not found" in skipped[peers.UR5]

@@ -1,0 +1,146 @@
+"""The covariance regularisation: closed forms, the cross-validated floor, and its cost."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import mixip
+from mixip.family import benchmark_family
+from mixip.fitting import fit_weights
+from mixip.plugins.bases import GaussianBasis
+from mixip.plugins.mixtures import GaussianWeights
+from mixip.regularisation import (
+    FALLBACK_FLOOR,
+    FLOOR_GRID,
+    FRACTIONS,
+    check_floor,
+    cross_validated_floor,
+    prefix_prediction_errors,
+    prefix_stats,
+    regularised_covariance,
+)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(2, 12), st.integers(1, 9), st.floats(0.0, 1.0), st.integers(0, 2**31 - 1))
+def test_regularised_covariance_is_the_closed_form(n, d, floor, seed):
+    w = np.random.default_rng(seed).standard_normal((n, d)) * np.arange(1, d + 1)
+    s = np.cov(w, rowvar=False, ddof=1).reshape(d, d)
+    expected = s + floor * np.diag(np.diag(s)) + 1e-10 * np.mean(np.diag(s)) * np.eye(d)
+    np.testing.assert_allclose(regularised_covariance(w, floor), expected, rtol=1e-12,
+                               atol=1e-14)
+
+
+def _problem(n_demos=12, seed=0):
+    member = benchmark_family(["narrow-speed"], n_test=1, seed=seed)[0]
+    train = member.train.subset(range(n_demos))
+    basis = GaussianBasis(6)
+    wfit = fit_weights(train, basis)
+    return train, basis, wfit, np.arange(6), np.arange(6, 12)
+
+
+def test_prefix_errors_equal_dense_conditioning_on_the_readings():
+    """The pseudo-readings of the prefix give exactly the error of conditioning on it."""
+    train, basis, wfit, obs_dofs, ctl_dofs = _problem()
+    w, n_b = wfit.weights, basis.n_basis
+    obs = np.arange(6 * n_b)
+    ctl = np.arange(6 * n_b, 12 * n_b)
+    mean, cov = w[2:].mean(0), regularised_covariance(w[2:], 0.0)
+    alphas, floors = np.array([1e-3, 4e-3]), np.array([0.0, 0.01])
+    stats = [prefix_stats(train[i], basis, obs_dofs, ctl_dofs) for i in range(2)]
+    got = prefix_prediction_errors(mean, cov, stats, obs, ctl, alphas, floors)
+    expected = np.zeros_like(got)
+    for j in range(2):
+        c = cov.copy()
+        c[obs, obs] += floors[j] * np.diag(cov)[obs]        # the floor on w_o's diagonal
+        for i in range(2):
+            traj = train[i]
+            phi = basis(np.linspace(0, 1, len(traj)))
+            for f, frac in enumerate(FRACTIONS):
+                n_obs = int(round(frac * len(traj)))
+                h = np.kron(np.eye(6), phi[:n_obs])           # rows DOF-major, eq. 3.21
+                z = traj[:n_obs, :6].T.ravel()
+                s = h @ c[np.ix_(obs, obs)] @ h.T + alphas[j] * np.eye(h.shape[0])
+                w_c = mean[ctl] + c[np.ix_(ctl, obs)] @ h.T @ np.linalg.solve(
+                    s, z - h @ mean[obs])
+                pred = phi[n_obs:] @ w_c.reshape(6, n_b).T
+                expected[j, f] += np.mean((pred - traj[n_obs:, 6:]) ** 2)
+    np.testing.assert_allclose(got, expected, rtol=1e-9)
+
+
+def test_cross_validated_floor_is_on_the_grid_and_deterministic():
+    train, basis, wfit, obs, ctl = _problem(n_demos=15)
+    a = cross_validated_floor(list(train), wfit.weights, basis, obs, ctl, 1e-4)
+    b = cross_validated_floor(list(train), wfit.weights, basis, obs, ctl, 1e-4)
+    assert a[0] in FLOOR_GRID and a[0] == b[0]
+    assert a[1].shape == (len(FLOOR_GRID), len(FRACTIONS))
+    np.testing.assert_array_equal(a[1], b[1])
+    assert np.all(np.isfinite(a[1])) and np.all(a[1] > 0)
+
+
+def test_tasks_too_small_to_cross_validate_get_the_fallback():
+    train, basis, wfit, obs, ctl = _problem(n_demos=4)
+    floor, errors = cross_validated_floor(list(train), wfit.weights, basis, obs, ctl, 1e-4,
+                                          groups=np.array([0, 0, 1, 1]))
+    assert floor == FALLBACK_FLOOR and np.all(np.isnan(errors))
+
+
+def test_model_records_the_chosen_floor_and_uses_it():
+    member = benchmark_family(["few"], n_test=2)[0]
+    model = mixip.InteractionPrimitives(observed="leader", n_basis=8).fit(member.train)
+    assert model.covariance_floor_ in FLOOR_GRID
+    assert model.floor_errors_.shape == (len(FLOOR_GRID), len(FRACTIONS))
+    fixed = mixip.InteractionPrimitives(observed="leader", n_basis=8, mixture_params={
+        "covariance_floor": model.covariance_floor_}).fit(member.train)
+    np.testing.assert_array_equal(model.mixture_.covariances, fixed.mixture_.covariances)
+    assert fixed.covariance_floor_ == model.covariance_floor_ and fixed.floor_errors_ is None
+
+
+def test_saved_model_keeps_the_chosen_floor(tmp_path):
+    member = benchmark_family(["few"], n_test=1)[0]
+    model = mixip.InteractionPrimitives(observed="leader", n_basis=8).fit(member.train)
+    model.save(tmp_path / "m.npz")
+    loaded = mixip.load_model(tmp_path / "m.npz")
+    np.testing.assert_array_equal(loaded.mixture_.covariances, model.mixture_.covariances)
+    assert loaded.backends_["mixture"][1].covariance_floor == model.covariance_floor_
+
+
+def test_floor_validation_messages():
+    assert check_floor("cv") == "cv" and check_floor(0) == 0.0
+    with pytest.raises(ValueError, match=r"covariance_floor must be 'cv' or a finite number "
+                                         r">= 0, got 'auto'"):
+        GaussianWeights("auto")
+    with pytest.raises(ValueError, match=r"covariance_floor must be a finite number >= 0, "
+                                         r"got -1"):
+        GaussianWeights(-1)
+    w = np.random.default_rng(0).standard_normal((5, 3))
+    np.testing.assert_array_equal(GaussianWeights().fit(w).covariances[0],
+                                  regularised_covariance(w, FALLBACK_FLOOR))
+
+
+def _rmse(model, test, fractions=(0.3, 0.5, 0.8)):
+    out = []
+    for traj in test:
+        ph = np.linspace(0, 1, len(traj))
+        for frac in fractions:
+            n = int(round(frac * len(traj)))
+            p = model.n_observed_dofs
+            pred = model.predict(traj[:n, :p], phases=ph[:n], at=ph[n:])
+            out.append(np.sqrt(np.mean((pred.mean - traj[n:, p:]) ** 2)))
+    return np.array(out).reshape(len(test), len(fractions)).mean(axis=0)
+
+
+@settings(max_examples=4, deadline=None)
+@given(st.integers(0, 10_000))
+def test_default_is_within_3_percent_of_unregularised_when_well_conditioned(seed):
+    """More demonstrations (120) than weights (36): the default must not pay for regularising."""
+    from mixip.family import reaching_pair
+
+    trajs = reaching_pair(150, dofs=3, rng=seed, noise_std=0.005)  # the leader fixes the goal
+    agents = [mixip.Agent("leader", 3), mixip.Agent("follower", 3)]
+    train = mixip.DemonstrationSet(trajs[:120], agents)
+    default = mixip.InteractionPrimitives(observed="leader", n_basis=6).fit(train)
+    plain = mixip.InteractionPrimitives(observed="leader", n_basis=6, mixture_params={
+        "covariance_floor": 0.0}).fit(train)
+    assert np.all(_rmse(default, trajs[120:]) <= 1.03 * _rmse(plain, trajs[120:]))
