@@ -204,7 +204,7 @@ def _accuracy_rows(data) -> list[BenchRow]:
     return rows
 
 
-GROUPS = ("core", "mixtures", "phase", "agents")
+GROUPS = ("core", "family", "mixtures", "phase", "agents")
 
 
 def run_benchmarks(*, repeats: int = 7, quick: bool = False,
@@ -221,7 +221,9 @@ def run_benchmarks(*, repeats: int = 7, quick: bool = False,
     progress : callable, optional
         Called with a line of text before each group of cases.
     groups : tuple of str
-        Any of ``"core"`` (conditioning, fitting, import, accuracy), ``"mixtures"``,
+        Any of ``"core"`` (conditioning, fitting, import, accuracy), ``"family"`` (the
+        covariance regularisers on the benchmark family, :mod:`mixip.bench_family`),
+        ``"mixtures"``,
         ``"phase"`` (phase estimators) and ``"agents"`` (one-to-all vs one-to-one on the
         bucket brigade).
     """
@@ -234,6 +236,10 @@ def run_benchmarks(*, repeats: int = 7, quick: bool = False,
     rows: list[BenchRow] = []
     if "core" in groups:
         rows += _core_rows(repeats, say)
+    if "family" in groups:
+        from .bench_family import benchmark_rows as family_rows
+
+        rows += family_rows(repeats, quick, say)
     if "mixtures" in groups:
         from .bench_mixtures import benchmark_rows
 

@@ -10,16 +10,16 @@ For ``folds`` splits of the training demonstrations, a copy of the model (same s
 no calibration) is fitted on the other folds, and up to ``max_held_out`` held-out
 demonstrations are predicted after observing the fractions ``ANCHORS`` of the observed
 agent's movement, with the model's own phase estimator (the true phases when it is
-``"known"``). For each anchor ``a`` and controlled DOF ``d``, the scale ``s[a, d] > 0``
-is the smallest factor of the posterior variance ``v`` for which the 95 % band of readings,
-``mean -/+ 1.96 sqrt(s v + alpha)`` (:meth:`~mixip.Prediction.band`), holds 95 % of the
-held-out truth (found by bisection: the coverage grows with ``s``). Online, the
-scale at the last observed phase is interpolated linearly between anchors, and the
-controlled weights' covariance is scaled per DOF, ``S -> D S D`` with
-``D = diag(sqrt(s_d))`` over each DOF's ``N`` weights: the mean is unchanged, and samples,
-bands and commands widen (or narrow) together. A scale below one narrows a band that the
-held-out truth shows to be too wide (the covariance regularisation chosen for the mean can
-leave the posterior conservative).
+``"known"``), and scored on the readings still to come. For each anchor ``a`` and
+controlled DOF ``d``, the scale ``s[a, d] > 0`` is the smallest factor of the posterior
+variance ``v`` for which the 95 % band of readings, ``mean -/+ 1.96 sqrt(s v + alpha)``
+(:meth:`~mixip.Prediction.band`), holds 95 % of the held-out truth (found by bisection:
+the coverage grows with ``s``). Online, the scale at the last observed phase is
+interpolated linearly between anchors, and the controlled weights' covariance is scaled
+per DOF, ``S -> D S D`` with ``D = diag(sqrt(s_d))`` over each DOF's ``N`` weights: the
+mean is unchanged, and samples, bands and commands widen (or narrow) together. A scale
+below one narrows a band that the held-out truth shows to be too wide (the covariance
+regularisation chosen for the mean can leave the posterior conservative).
 """
 
 from __future__ import annotations
@@ -177,12 +177,13 @@ def _held_out_errors(model: InteractionPrimitives, traj: np.ndarray, phases: np.
     """Append the errors and posterior variances of one held-out demonstration."""
     obs, ctl = model.observed_dofs_, model.controlled_dofs_
     known = model.backends_["phase"][0] == "known"
-    step = max(1, len(phases) // 50)
-    at, truth = phases[::step], traj[::step][:, ctl]
     for a, fraction in enumerate(ANCHORS):
         n_obs = int(round(fraction * len(traj)))
+        # score what is still to come: the readings after the last observed one
+        ahead = np.arange(min(n_obs, len(traj) - 1), len(traj))
+        ahead = ahead[::max(1, ahead.size // 50)]
         rows = traj[:n_obs, obs]
         pred = model.predict(rows, phases=phases[:n_obs] if known or n_obs == 0 else None,
-                             at=at)
-        errors[a].append(truth - pred.mean)
+                             at=phases[ahead])
+        errors[a].append(traj[ahead][:, ctl] - pred.mean)
         variances[a].append(pred.std(include_noise=False) ** 2)

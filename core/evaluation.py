@@ -1,8 +1,9 @@
 """Accuracy metrics of predictions on held-out demonstrations (DESIGN §4).
 
-RMSE of the controlled agents' predicted trajectory against the truth after a fraction of
-the observed agent's movement, and coverage of the 95 % band (posterior variance plus
-observation noise).
+RMSE of the controlled agents' predicted trajectory still to come (the readings after the
+last observed one) against the truth after a fraction of the observed agent's movement,
+and coverage of the 95 % band (posterior variance plus observation noise) over the same
+readings.
 """
 
 from __future__ import annotations
@@ -27,11 +28,13 @@ class HeldOutScore:
     fraction : float
         Fraction of each demonstration observed.
     rmse : float
-        RMSE of the predicted controlled DOFs over the whole trajectory (mean over demos).
+        RMSE of the predicted controlled DOFs over the rest of the trajectory (mean or
+        median over demonstrations).
     rmse_prior : float
         The same for the unconditioned prior mean (the reference).
     coverage : float
-        Fraction of true controlled samples inside the predicted 95 % band.
+        Fraction of true controlled samples of the rest inside the predicted 95 % band
+        (mean over demonstrations).
     """
 
     fraction: float
@@ -41,7 +44,8 @@ class HeldOutScore:
 
 
 def score_held_out(model: InteractionPrimitives, demos: DemonstrationSet,
-                   fractions: Sequence[float] = (0.3, 0.5, 0.8)) -> list[HeldOutScore]:
+                   fractions: Sequence[float] = (0.3, 0.5, 0.8), *,
+                   statistic: str = "mean") -> list[HeldOutScore]:
     """Predict each held-out demonstration from a prefix with its true phases and score it.
 
     Parameters
@@ -51,26 +55,32 @@ def score_held_out(model: InteractionPrimitives, demos: DemonstrationSet,
     demos : DemonstrationSet
         Held-out demonstrations with the model's agents.
     fractions : sequence of float
-        Observed fractions in (0, 1].
+        Observed fractions in (0, 1).
+    statistic : {"mean", "median"}
+        How the demonstrations' RMSEs are summarised.
 
     Returns
     -------
     list of HeldOutScore
     """
+    if statistic not in ("mean", "median"):
+        raise ValueError(f"statistic must be 'mean' or 'median', got {statistic!r}")
+    summary = np.mean if statistic == "mean" else np.median
     obs, ctl = model.observed_dofs_, model.controlled_dofs_
     scores = []
     for frac in fractions:
         rmse, rmse_prior, inside = [], [], []
         for i, traj in enumerate(demos):
             phases = demos.phases(i)
-            n_obs = max(1, int(round(frac * len(traj))))
-            truth = traj[:, ctl]
-            pred = model.predict(traj[:n_obs, obs], phases=phases[:n_obs], at=phases)
-            prior = model.predict(np.empty((0, obs.size)), phases=np.empty(0), at=phases)
+            n_obs = min(max(1, int(round(frac * len(traj)))), len(traj) - 1)
+            truth = traj[n_obs:, ctl]
+            pred = model.predict(traj[:n_obs, obs], phases=phases[:n_obs], at=phases[n_obs:])
+            prior = model.predict(np.empty((0, obs.size)), phases=np.empty(0),
+                                  at=phases[n_obs:])
             rmse.append(np.sqrt(np.mean((pred.mean - truth) ** 2)))
             rmse_prior.append(np.sqrt(np.mean((prior.mean - truth) ** 2)))
             lo, hi = pred.band()
             inside.append(np.mean((truth >= lo) & (truth <= hi)))
-        scores.append(HeldOutScore(float(frac), float(np.mean(rmse)), float(np.mean(rmse_prior)),
-                                   float(np.mean(inside))))
+        scores.append(HeldOutScore(float(frac), float(summary(rmse)),
+                                   float(summary(rmse_prior)), float(np.mean(inside))))
     return scores
