@@ -120,10 +120,11 @@ def cross_validated_calibration(model: InteractionPrimitives, demos: Demonstrati
     fold_of = np.empty(n, dtype=int)
     fold_of[order] = np.arange(n) % folds
     per_fold = max(1, max_held_out // folds)
-    # the folds use the model's own (resolved) weight-distribution estimator, so a floor
-    # chosen by cross-validation is the one calibrated, not each fold's own choice
+    # the folds use the model's own (resolved) estimator and noise, so the floor and noise
+    # chosen by cross-validation are the ones calibrated, not each fold's own choice
     params = {**model.get_params(), "calibration": None,
-              "mixture": model.backends_["mixture"][1], "mixture_params": None}
+              "mixture": model.backends_["mixture"][1], "mixture_params": None,
+              "observation_noise": model.observation_noise_}
     errors: list[list[np.ndarray]] = [[] for _ in ANCHORS]
     variances: list[list[np.ndarray]] = [[] for _ in ANCHORS]
     noise = []

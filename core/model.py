@@ -22,7 +22,12 @@ from .gaussian import (
 from .interfaces import Link, WeightMixture
 from .prediction import Prediction
 from .registry import default_registries
-from .regularisation import FALLBACK_FLOOR, cross_validated_floor
+from .regularisation import (
+    FALLBACK_FLOOR,
+    FLOOR_GRID,
+    NOISE_SCALE_GRID,
+    cross_validated_regularisation,
+)
 from .validation import as_finite_array, as_generator, check_int, check_positive_float
 
 if TYPE_CHECKING:
@@ -59,7 +64,9 @@ class InteractionPrimitives:
         Algorithm 4; see :mod:`mixip.chain`).
     observation_noise : float, optional
         Variance ``alpha`` of the observation noise (eq. 3.22). ``None``: the mean squared
-        residual of the weight fit over the observed agent's DOFs (``observation_noise_``).
+        residual of the weight fit over the observed agent's DOFs times a scale chosen by
+        cross-validated prediction error (``noise_scale_``); the value in use is
+        ``observation_noise_``.
     ridge : float
         Relative ridge of the weight fit (:func:`mixip.fitting.fit_weights`).
     prediction : {"soft", "hard"}
@@ -102,9 +109,13 @@ class InteractionPrimitives:
         The relative covariance floor in use (chosen by cross-validation when the mixture
         estimator's ``covariance_floor`` is ``"cv"``, the default); ``None`` for an
         estimator without one.
-    floor_errors_ : ndarray, shape (n_candidates, 3), or None
-        The cross-validated prediction error of every candidate floor at 30 / 50 / 80 %
-        observed (:func:`mixip.regularisation.cross_validated_floor`), when one was chosen.
+    noise_scale_ : float
+        ``observation_noise_`` over the weight fit's mean squared residual of the observed
+        DOFs: chosen by cross-validation when ``observation_noise=None``, else 1.
+    regularisation_ : RegularisationChoice
+        Every candidate floor and noise scale with its cross-validated prediction error at
+        30 / 50 / 80 % observed
+        (:func:`mixip.regularisation.cross_validated_regularisation`).
     """
 
     def __init__(self, observed: str | None = None, *, basis: Any = "gaussian",
@@ -203,8 +214,8 @@ class InteractionPrimitives:
         basis = built["basis"][1]
         wfit = fit_weights(demos, basis, ridge=self.ridge)
         rng = as_generator(self.random_state)
-        built["mixture"] = self._resolve_floor(built["mixture"], basis, wfit, demos,
-                                               labels_arr, rng)
+        built["mixture"], alpha = self._regularise(built["mixture"], basis, wfit, demos,
+                                                   labels_arr, rng)
         if is_single_link(links):
             link_mixtures = [built["mixture"][1].fit(wfit.weights, labels=labels_arr, rng=rng)]
         else:
@@ -212,42 +223,59 @@ class InteractionPrimitives:
                                       basis.n_basis, labels_arr, rng)
         self._set_fitted(demos.agents, built, links, wfit.weights, wfit.residual_var,
                          link_mixtures, demos.lengths)
+        if alpha is not None:
+            self.observation_noise_ = alpha
         if self.calibration == "cv":
             self.calibration_ = cross_validated_calibration(
                 self, demos, labels_arr, rng=as_generator(self.random_state))
         return self
 
-    def _resolve_floor(self, mixture: tuple[str, Any], basis: Any, wfit: WeightFit,
-                       demos: DemonstrationSet, labels: np.ndarray | None,
-                       rng: np.random.Generator) -> tuple[str, Any]:
-        """Replace the estimator's ``covariance_floor="cv"`` by the floor the data choose.
+    def _regularise(self, mixture: tuple[str, Any], basis: Any, wfit: WeightFit,
+                    demos: DemonstrationSet, labels: np.ndarray | None,
+                    rng: np.random.Generator) -> tuple[tuple[str, Any], float | None]:
+        """Choose the covariance floor and the observation noise from the data.
 
-        The floor is chosen by :func:`mixip.regularisation.cross_validated_floor` for the
-        observed agent against all controlled agents, within each task label or, for an
-        unsupervised mixture, within the components of a provisional fit with
-        :data:`~mixip.regularisation.FALLBACK_FLOOR`. Sets ``covariance_floor_`` and
-        ``floor_errors_``; an estimator with a numeric floor is returned as it is.
+        The estimator's ``covariance_floor="cv"`` (the default) and the model's
+        ``observation_noise=None`` are chosen together by
+        :func:`mixip.regularisation.cross_validated_regularisation`, for the observed agent
+        against all controlled agents, within each task label or, for an unsupervised
+        mixture, within the components of a provisional fit with
+        :data:`~mixip.regularisation.FALLBACK_FLOOR`. Sets ``covariance_floor_``,
+        ``noise_scale_`` and ``regularisation_``.
+
+        Returns
+        -------
+        mixture : (str, MixtureEstimator)
+            The estimator, rebuilt with the chosen floor when it was ``"cv"``.
+        alpha : float or None
+            The chosen observation noise variance; ``None`` when it was given.
         """
         name, estimator = mixture
-        self.covariance_floor_ = getattr(estimator, "covariance_floor", None)
-        self.floor_errors_ = None
-        if self.covariance_floor_ != "cv":
-            return mixture
-        params = estimator.params()
+        floor = getattr(estimator, "covariance_floor", None)
+        obs_dofs, ctl_dofs, _, _ = _dof_indices(demos.agents, self.observed, basis.n_basis)
+        weight_var = float(np.mean(np.var(wfit.weights, axis=0)))
+        residual = self._noise(wfit.residual_var, obs_dofs, weight_var)
+        fixed_floor = FALLBACK_FLOOR if floor in (None, "cv") else floor
+        params = estimator.params() if floor == "cv" else {}
         groups = labels
-        if groups is None and name != "gaussian":
+        if groups is None and floor == "cv" and name != "gaussian":
             provisional = type(estimator)(**{**params, "covariance_floor": FALLBACK_FLOOR})
             fitted = provisional.fit(wfit.weights, labels=None,
                                      rng=np.random.default_rng(rng.integers(2**63)))
             groups = np.argmax(component_log_densities(
                 wfit.weights, fitted.means, fitted.covariances), axis=1)
-        obs_dofs, ctl_dofs, _, _ = _dof_indices(demos.agents, self.observed, basis.n_basis)
-        weight_var = float(np.mean(np.var(wfit.weights, axis=0)))
-        alpha = self._noise(wfit.residual_var, obs_dofs, weight_var)
-        floor, errors = cross_validated_floor(list(demos), wfit.weights, basis, obs_dofs,
-                                              ctl_dofs, alpha, groups=groups)
-        self.covariance_floor_, self.floor_errors_ = floor, errors
-        return name, type(estimator)(**{**params, "covariance_floor": floor})
+        choice = cross_validated_regularisation(
+            list(demos), wfit.weights, basis, obs_dofs, ctl_dofs, residual,
+            floors=FLOOR_GRID if floor == "cv" else (fixed_floor,),
+            noise_scales=NOISE_SCALE_GRID if self.observation_noise is None else (1.0,),
+            groups=groups)
+        self.regularisation_ = choice
+        self.noise_scale_ = choice.noise_scale
+        self.covariance_floor_ = None if floor is None else choice.floor
+        if floor == "cv":
+            mixture = (name, type(estimator)(**{**params, "covariance_floor": choice.floor}))
+        alpha = None if self.observation_noise is not None else residual * choice.noise_scale
+        return mixture, alpha
 
     def _set_fitted(self, agents: tuple[Agent, ...], built: dict[str, Any], links: list[Link],
                     weights: np.ndarray, residual_var: np.ndarray,

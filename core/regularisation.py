@@ -1,18 +1,20 @@
-r"""The weight covariance's regularisation, chosen from the data by held-out prediction error.
+r"""The weight covariance's floor and the observation noise, chosen by held-out prediction error.
 
 With fewer demonstrations than weights (40 demonstrations, 180 weights) the sample
 covariance ``S`` (eq. 3.7) is singular. mixip regularises it with a relative diagonal floor,
 
 .. math::  \Sigma(\lambda) = S + \lambda \operatorname{diag}(S) + \epsilon I,
 
-(:func:`regularised_covariance`) and, by default
-(``covariance_floor="cv"``), chooses ``lambda`` from :data:`FLOOR_GRID` by K-fold
-cross-validation of the job the model is for: every held-out demonstration is observed up
-to 30, 50 and 80 % of its length at its true phases, the controlled agents' remaining
-trajectory is predicted by exact conditioning (eq. 3.23-3.26) under ``Sigma(lambda)`` of
-the other folds, and the ``lambda`` of least mean squared error wins. The band is a separate
-job (``calibration="cv"``); choosing ``lambda`` by held-out *likelihood* instead picks
-3-30x larger floors that cost accuracy of the mean (see ``docs/theory.md``).
+(:func:`regularised_covariance`), and conditions with the observation noise
+``alpha = c r`` (eq. 3.22), ``r`` the weight fit's mean squared residual. By default
+(``covariance_floor="cv"``, ``observation_noise=None``) ``lambda`` and ``c`` are chosen
+from :data:`FLOOR_GRID` x :data:`NOISE_SCALE_GRID` by K-fold cross-validation of the job
+the model is for: every held-out demonstration is observed up to 30, 50 and 80 % of its
+length at its true phases, the controlled agents' remaining readings are predicted by exact
+conditioning (eq. 3.23-3.26) on the other folds' Gaussian, and the candidate whose worst
+error relative to the best at each fraction is least wins. The band is a separate job
+(``calibration="cv"``); choosing ``lambda`` by held-out *likelihood* instead picks larger
+floors that cost accuracy of the mean (see ``docs/theory.md``).
 
 Prefixes are summarised exactly. With the reduced QR factorisation ``Phi_p = Q R`` of
 the prefix's basis rows, a prefix ``Y_p = Phi_p W_o + E`` (``n_p`` readings) is
@@ -33,13 +35,17 @@ import numpy as np
 
 from .validation import check_positive_float
 
-__all__ = ["FLOOR_GRID", "FRACTIONS", "FALLBACK_FLOOR", "TIE", "PrefixStats", "check_floor",
-           "cross_validated_floor",
+__all__ = ["FLOOR_GRID", "NOISE_SCALE_GRID", "FRACTIONS", "FALLBACK_FLOOR", "TIE",
+           "PrefixStats", "RegularisationChoice", "check_floor", "cross_validated_regularisation",
            "prefix_prediction_errors", "prefix_stats", "regularised_covariance",
            "resolved_floor"]
 
 #: Candidate relative floors ``lambda`` of the cross-validation.
 FLOOR_GRID = (0.0, 1e-4, 1e-3, 1e-2, 0.1)
+#: Candidate multipliers of the weight fit's residual as the observation noise ``alpha``:
+#: readings deviate from a demonstration's Gaussian model in runs (time warps, shapes the
+#: basis cannot follow), so the residual of one fit understates the noise a prefix carries.
+NOISE_SCALE_GRID = (1.0, 2.0, 4.0, 8.0)
 #: Observed fractions at which the held-out prediction is scored.
 FRACTIONS = (0.3, 0.5, 0.8)
 #: Relative margin within which a smaller floor is preferred to the best-scoring one.
@@ -125,6 +131,30 @@ class PrefixStats:
     count: int
 
 
+@dataclass(frozen=True)
+class RegularisationChoice:
+    """What :func:`cross_validated_regularisation` chose, with every candidate's error.
+
+    Attributes
+    ----------
+    floor : float
+        The relative covariance floor.
+    noise_scale : float
+        The multiplier of the fit residual used as the observation noise ``alpha``.
+    floors, noise_scales : ndarray, shape (n_candidates,)
+        The candidates (every pair of the two grids).
+    errors : ndarray, shape (n_candidates, len(FRACTIONS))
+        Cross-validated mean squared error of the remaining controlled readings of each
+        candidate at each fraction (``nan`` when nothing was cross-validated).
+    """
+
+    floor: float
+    noise_scale: float
+    floors: np.ndarray
+    noise_scales: np.ndarray
+    errors: np.ndarray
+
+
 def prefix_stats(traj: np.ndarray, basis: Any, obs_dofs: np.ndarray, ctl_dofs: np.ndarray,
                  fractions: Sequence[float] = FRACTIONS) -> list[PrefixStats]:
     """:class:`PrefixStats` of a demonstration (shape (n_steps, D)) at each fraction."""
@@ -153,7 +183,8 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
     ``e ~ N(0, alpha I)`` (a sufficient statistic), so the posterior mean of eq. 3.25 is
     ``mu_c + Sigma_co M^T (M Sigma_oo M^T + floor M diag(Sigma_oo) M^T + alpha I)^{-1}
     (z - M mu_o)``. The floor leaves ``Sigma_co`` unchanged, so ``Sigma_co M^T`` and
-    ``M Sigma_oo M^T`` are formed once per prefix and the candidates are solved in one batch.
+    ``M Sigma_oo M^T`` are formed once per prefix; one eigendecomposition per floor then
+    solves every ``alpha`` (a shift of the eigenvalues).
 
     Parameters
     ----------
@@ -182,6 +213,7 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
     mu_o, mu_c = mean[obs_idx], mean[ctl_idx]
     out = np.zeros((alphas.size, len(stats[0]) if stats else 0))
     eye_p = np.eye(p)
+    unique, which = np.unique(floors, return_inverse=True)
     for demo in stats:
         for f, st in enumerate(demo):
             m = np.kron(eye_p, st.lt)                  # pseudo-readings z = M w_o (eq. 3.21)
@@ -189,10 +221,10 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
             m_d_m = (m * floor_diag) @ m.T
             gain_t = s_co @ m.T                        # Sigma_co M^T (eq. 3.25)
             innov = st.z - m @ mu_o
-            system = (m_s_m + floors[:, None, None] * m_d_m
-                      + alphas[:, None, None] * np.eye(m.shape[0]))   # (n_cand, Pr, Pr)
-            sol = np.linalg.solve(system, np.broadcast_to(
-                innov[:, None], (alphas.size, innov.size, 1)))[..., 0]
+            # one eigendecomposition per floor: every alpha is a shift of the eigenvalues
+            vals, vecs = np.linalg.eigh(m_s_m + unique[:, None, None] * m_d_m)
+            proj = np.einsum("uji,j->ui", vecs, innov)[which]          # U^T innov per candidate
+            sol = np.einsum("cij,cj->ci", vecs[which], proj / (vals[which] + alphas[:, None]))
             w_c = (mu_c + sol @ gain_t.T).reshape(alphas.size, q, n_basis)
             sq = (np.einsum("jqa,ab,jqb->j", w_c, st.g_r, w_c)
                   - 2.0 * np.einsum("jqa,qa->j", w_c, st.b_r) + st.yy)
@@ -200,21 +232,26 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
     return out
 
 
-def cross_validated_floor(trajectories: Sequence[np.ndarray], weights: np.ndarray,
-                          basis: Any, obs_dofs: np.ndarray, ctl_dofs: np.ndarray, alpha: float,
-                          *, floors: Sequence[float] = FLOOR_GRID,
-                          groups: np.ndarray | None = None,
-                          rng: np.random.Generator | None = None
-                          ) -> tuple[float, np.ndarray]:
-    """Choose the relative covariance floor by held-out prediction error.
+def cross_validated_regularisation(trajectories: Sequence[np.ndarray], weights: np.ndarray,
+                                   basis: Any, obs_dofs: np.ndarray, ctl_dofs: np.ndarray,
+                                   residual_noise: float, *,
+                                   floors: Sequence[float] = FLOOR_GRID,
+                                   noise_scales: Sequence[float] = NOISE_SCALE_GRID,
+                                   groups: np.ndarray | None = None,
+                                   rng: np.random.Generator | None = None
+                                   ) -> RegularisationChoice:
+    """Choose the covariance floor and the observation noise by held-out prediction error.
 
-    K-fold (at most 5, stratified by task) cross-validation: each held-out demonstration is
-    observed up to 30, 50 and 80 % at its true phases and its remaining controlled readings
-    are predicted by exact conditioning on the other folds' Gaussian
-    (:func:`prefix_prediction_errors`). Each candidate is scored by its mean log error
-    relative to the best at each fraction (so the large errors of short prefixes do not
-    decide alone); the least floor within :data:`TIE` (1 %) of the best score wins, so a
-    floor that the held-out error cannot tell from a smaller one is not paid for in bias.
+    K-fold (at most 5, stratified by task) cross-validation over every pair of ``floors``
+    and ``noise_scales``: each held-out demonstration is observed up to 30, 50 and 80 % at
+    its true phases and its remaining controlled readings are predicted by exact
+    conditioning on the other folds' Gaussian with ``alpha = scale * residual_noise``
+    (:func:`prefix_prediction_errors`). Each candidate is scored by its worst log error
+    relative to the best candidate at each fraction (so no fraction is given up for
+    another, and the large errors of short prefixes do not decide alone); among the
+    candidates within :data:`TIE` (1 %) of the best score, the
+    least regularised (smallest floor, then smallest scale) wins, so regularisation the
+    held-out error cannot tell from less is not paid for in bias.
 
     Parameters
     ----------
@@ -225,33 +262,48 @@ def cross_validated_floor(trajectories: Sequence[np.ndarray], weights: np.ndarra
     basis : Basis
     obs_dofs, ctl_dofs : ndarray of int
         Observed and controlled DOF columns.
-    alpha : float
-        Observation noise variance (eq. 3.22) used for conditioning.
+    residual_noise : float
+        The weight fit's mean squared residual over the observed DOFs.
     floors : sequence of float
-        Candidate relative floors.
+        Candidate relative floors (one value: kept fixed).
+    noise_scales : sequence of float
+        Candidate multipliers of ``residual_noise`` (one value: kept fixed).
     groups : ndarray of int, shape (n_demos,), optional
         Task labels: each task is centred on its own mean and gets its own covariance, so
-        the floor is chosen for the within-task covariances of a mixture. Tasks of fewer
-        than 3 demonstrations are not scored; with none left the floor is
-        :data:`FALLBACK_FLOOR`.
+        the choice is made for the within-task covariances of a mixture. Tasks of fewer
+        than 3 demonstrations are not scored; with none left the choice is
+        :data:`FALLBACK_FLOOR` and a scale of 1 (or the single candidates given).
     rng : Generator, optional
         Shuffles the fold assignment (default: a fixed order).
 
     Returns
     -------
-    floor : float
-    errors : ndarray, shape (len(floors), len(FRACTIONS))
-        Cross-validated mean squared error of the remaining controlled readings of every
-        candidate at every fraction (``nan`` when no cross-validation was possible).
+    RegularisationChoice
     """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):          # small matrices: BLAS threads only contend
+        return _cross_validate(trajectories, weights, basis, obs_dofs, ctl_dofs,
+                               residual_noise, floors, noise_scales, groups, rng)
+
+
+def _cross_validate(trajectories: Sequence[np.ndarray], weights: np.ndarray, basis: Any,
+                    obs_dofs: np.ndarray, ctl_dofs: np.ndarray, residual_noise: float,
+                    floors: Sequence[float], noise_scales: Sequence[float],
+                    groups: np.ndarray | None, rng: np.random.Generator | None
+                    ) -> RegularisationChoice:
     n_basis = basis.n_basis
-    grid = np.asarray(floors, dtype=float)
+    grid_f, grid_s = (a.ravel() for a in np.meshgrid(np.asarray(floors, dtype=float),
+                                                     np.asarray(noise_scales, dtype=float),
+                                                     indexing="ij"))
     n = weights.shape[0]
     groups = np.zeros(n, dtype=int) if groups is None else np.asarray(groups)
     labels = [lab for lab in np.unique(groups) if np.sum(groups == lab) >= 3]
-    errors = np.zeros((grid.size, len(FRACTIONS)))
-    if not labels:
-        return FALLBACK_FLOOR, np.full_like(errors, np.nan)
+    errors = np.zeros((grid_f.size, len(FRACTIONS)))
+    if not labels or grid_f.size == 1:
+        floor = float(floors[0]) if len(floors) == 1 else FALLBACK_FLOOR
+        scale = float(noise_scales[0]) if len(noise_scales) == 1 else 1.0
+        return RegularisationChoice(floor, scale, grid_f, grid_s, np.full_like(errors, np.nan))
     n_folds = min(_MAX_FOLDS, min(int(np.sum(groups == lab)) for lab in labels))
     order = np.arange(n) if rng is None else rng.permutation(n)
     folds = np.full(n, -1)
@@ -261,7 +313,6 @@ def cross_validated_floor(trajectories: Sequence[np.ndarray], weights: np.ndarra
     obs_idx = (np.asarray(obs_dofs)[:, None] * n_basis + np.arange(n_basis)).ravel()
     ctl_idx = (np.asarray(ctl_dofs)[:, None] * n_basis + np.arange(n_basis)).ravel()
     per_fold = max(1, _MAX_SCORED // (n_folds * len(labels)))
-    alphas = np.full(grid.size, float(alpha))
     n_scored = 0
     for k in range(n_folds):
         for lab in labels:
@@ -272,9 +323,10 @@ def cross_validated_floor(trajectories: Sequence[np.ndarray], weights: np.ndarra
             n_scored += test_idx.size
             errors += prefix_prediction_errors(
                 train.mean(axis=0), regularised_covariance(train, 0.0), stats, obs_idx,
-                ctl_idx, alphas, grid)
+                ctl_idx, grid_s * residual_noise, grid_f)
     errors /= n_scored
-    score = np.mean(np.log(errors / errors.min(axis=0)), axis=1)
-    # the least floor within TIE of the best: a larger one must earn its bias
+    score = np.max(np.log(errors / errors.min(axis=0)), axis=1)
     tied = np.flatnonzero(score <= score.min() + np.log1p(TIE))
-    return float(grid[tied[np.argmin(grid[tied])]]), errors
+    best = tied[np.lexsort((grid_s[tied], grid_f[tied]))[0]]
+    return RegularisationChoice(float(grid_f[best]), float(grid_s[best]), grid_f, grid_s,
+                                errors)

@@ -196,7 +196,7 @@ class GaussianMixtureWeights(_Selecting):
         Relative diagonal floor of each covariance; ``"cv"`` (default): chosen by
         :meth:`InteractionPrimitives.fit <mixip.InteractionPrimitives.fit>` by
         cross-validated prediction error within the components
-        (:func:`mixip.regularisation.cross_validated_floor`).
+        (:func:`mixip.regularisation.cross_validated_regularisation`).
     max_components : int
         Largest ``K`` considered when choosing.
     significance : float

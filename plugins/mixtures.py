@@ -26,7 +26,7 @@ class GaussianWeights:
         Relative diagonal floor of :func:`mixip.regularisation.regularised_covariance`.
         ``"cv"`` (default): chosen by :meth:`InteractionPrimitives.fit
         <mixip.InteractionPrimitives.fit>` from the data, by cross-validated prediction
-        error (:func:`mixip.regularisation.cross_validated_floor`); fitted on its own,
+        error (:func:`mixip.regularisation.cross_validated_regularisation`); fitted on its own,
         ``"cv"`` uses :data:`mixip.regularisation.FALLBACK_FLOOR`.
     """
 

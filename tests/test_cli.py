@@ -92,7 +92,7 @@ def test_bench_json_has_every_case_and_baselines(capsys):
     assert any(c.startswith("batch conditioning") for c in rows)
     assert any(c.startswith("fit 200 demonstrations") for c in rows)
     assert "import mixip" in rows
-    coverage = [r for c, r in rows.items() if "coverage" in c]
+    coverage = [r for c, r in rows.items() if c.lstrip().startswith("coverage")]
     assert len(coverage) == 6 and all(50 < r["value"] <= 100 for r in coverage)
     for pct in (30, 50, 80):
         plain = rows[f"  coverage of the 95% band at {pct}%"]["value"]

@@ -14,8 +14,9 @@ from mixip.regularisation import (
     FALLBACK_FLOOR,
     FLOOR_GRID,
     FRACTIONS,
+    NOISE_SCALE_GRID,
     check_floor,
-    cross_validated_floor,
+    cross_validated_regularisation,
     prefix_prediction_errors,
     prefix_stats,
     regularised_covariance,
@@ -69,32 +70,43 @@ def test_prefix_errors_equal_dense_conditioning_on_the_readings():
     np.testing.assert_allclose(got, expected, rtol=1e-9)
 
 
-def test_cross_validated_floor_is_on_the_grid_and_deterministic():
+def test_cross_validation_is_on_the_grid_and_deterministic():
     train, basis, wfit, obs, ctl = _problem(n_demos=15)
-    a = cross_validated_floor(list(train), wfit.weights, basis, obs, ctl, 1e-4)
-    b = cross_validated_floor(list(train), wfit.weights, basis, obs, ctl, 1e-4)
-    assert a[0] in FLOOR_GRID and a[0] == b[0]
-    assert a[1].shape == (len(FLOOR_GRID), len(FRACTIONS))
-    np.testing.assert_array_equal(a[1], b[1])
-    assert np.all(np.isfinite(a[1])) and np.all(a[1] > 0)
+    a = cross_validated_regularisation(list(train), wfit.weights, basis, obs, ctl, 1e-4)
+    b = cross_validated_regularisation(list(train), wfit.weights, basis, obs, ctl, 1e-4)
+    assert a.floor in FLOOR_GRID and a.noise_scale in NOISE_SCALE_GRID
+    assert (a.floor, a.noise_scale) == (b.floor, b.noise_scale)
+    n = len(FLOOR_GRID) * len(NOISE_SCALE_GRID)
+    assert a.errors.shape == (n, len(FRACTIONS)) and a.floors.shape == (n,)
+    np.testing.assert_array_equal(a.errors, b.errors)
+    assert np.all(np.isfinite(a.errors)) and np.all(a.errors > 0)
+    score = np.max(np.log(a.errors / a.errors.min(axis=0)), axis=1)
+    chosen = np.flatnonzero((a.floors == a.floor) & (a.noise_scales == a.noise_scale))[0]
+    assert score[chosen] <= score.min() + np.log(1.01)
+    tied = score <= score.min() + np.log(1.01)
+    assert a.floor == a.floors[tied].min()            # the least regularised of the tied
 
 
 def test_tasks_too_small_to_cross_validate_get_the_fallback():
     train, basis, wfit, obs, ctl = _problem(n_demos=4)
-    floor, errors = cross_validated_floor(list(train), wfit.weights, basis, obs, ctl, 1e-4,
-                                          groups=np.array([0, 0, 1, 1]))
-    assert floor == FALLBACK_FLOOR and np.all(np.isnan(errors))
+    choice = cross_validated_regularisation(list(train), wfit.weights, basis, obs, ctl, 1e-4,
+                                            groups=np.array([0, 0, 1, 1]))
+    assert (choice.floor, choice.noise_scale) == (FALLBACK_FLOOR, 1.0)
+    assert np.all(np.isnan(choice.errors))
 
 
-def test_model_records_the_chosen_floor_and_uses_it():
+def test_model_records_the_choice_and_uses_it():
     member = benchmark_family(["few"], n_test=2)[0]
     model = mixip.InteractionPrimitives(observed="leader", n_basis=8).fit(member.train)
-    assert model.covariance_floor_ in FLOOR_GRID
-    assert model.floor_errors_.shape == (len(FLOOR_GRID), len(FRACTIONS))
+    assert model.covariance_floor_ in FLOOR_GRID and model.noise_scale_ in NOISE_SCALE_GRID
+    residual = np.mean(model.residual_var_[model.observed_dofs_])
+    assert model.observation_noise_ == pytest.approx(model.noise_scale_ * residual, rel=1e-12)
     fixed = mixip.InteractionPrimitives(observed="leader", n_basis=8, mixture_params={
-        "covariance_floor": model.covariance_floor_}).fit(member.train)
+        "covariance_floor": model.covariance_floor_},
+        observation_noise=model.observation_noise_).fit(member.train)
     np.testing.assert_array_equal(model.mixture_.covariances, fixed.mixture_.covariances)
-    assert fixed.covariance_floor_ == model.covariance_floor_ and fixed.floor_errors_ is None
+    assert fixed.observation_noise_ == model.observation_noise_
+    assert fixed.noise_scale_ == 1.0 and np.all(np.isnan(fixed.regularisation_.errors))
 
 
 def test_saved_model_keeps_the_chosen_floor(tmp_path):
@@ -104,6 +116,7 @@ def test_saved_model_keeps_the_chosen_floor(tmp_path):
     loaded = mixip.load_model(tmp_path / "m.npz")
     np.testing.assert_array_equal(loaded.mixture_.covariances, model.mixture_.covariances)
     assert loaded.backends_["mixture"][1].covariance_floor == model.covariance_floor_
+    assert loaded.observation_noise_ == model.observation_noise_
 
 
 def test_floor_validation_messages():
@@ -141,6 +154,7 @@ def test_default_is_within_3_percent_of_unregularised_when_well_conditioned(seed
     agents = [mixip.Agent("leader", 3), mixip.Agent("follower", 3)]
     train = mixip.DemonstrationSet(trajs[:120], agents)
     default = mixip.InteractionPrimitives(observed="leader", n_basis=6).fit(train)
+    # the same observation noise: what is compared is the covariance's regularisation
     plain = mixip.InteractionPrimitives(observed="leader", n_basis=6, mixture_params={
-        "covariance_floor": 0.0}).fit(train)
+        "covariance_floor": 0.0}, observation_noise=default.observation_noise_).fit(train)
     assert np.all(_rmse(default, trajs[120:]) <= 1.03 * _rmse(plain, trajs[120:]))
