@@ -60,7 +60,7 @@ def _sets(quick: bool, data_dir: Path | None
           ) -> list[tuple[str, DemonstrationSet, DemonstrationSet]]:
     from .family import benchmark_family
 
-    names = ["narrow-speed", "few"] if quick else None
+    names = ["few"] if quick else None
     sets = [(m.name, m.train, DemonstrationSet(m.test, m.train.agents))
             for m in benchmark_family(names, n_test=5 if quick else 20)]
     if data_dir is not None and (data_dir / "coppelia_ur5_reach").is_dir() and not quick:

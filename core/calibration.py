@@ -11,9 +11,9 @@ no calibration) is fitted on the other folds, and up to ``max_held_out`` held-ou
 demonstrations are predicted after observing the fractions ``ANCHORS`` of the observed
 agent's movement, with the model's own phase estimator (the true phases when it is
 ``"known"``), and scored on the readings still to come. For each anchor ``a`` and
-controlled DOF ``d``, the scale ``s[a, d] > 0`` is the smallest factor of the posterior
-variance ``v`` for which the 95 % band of readings, ``mean -/+ 1.96 sqrt(s v + alpha)``
-(:meth:`~mixip.Prediction.band`), holds 95 % of the held-out truth (found by bisection:
+controlled DOF ``d``, the scale ``s[a, d] >= 0.1`` is the smallest factor of the
+posterior variance ``v`` for which the 95 % band of readings, ``mean -/+ 1.96 sqrt(s v +
+alpha)`` (:meth:`~mixip.Prediction.band`), holds 95 % of the held-out truth (found by bisection:
 the coverage grows with ``s``). Online, the scale at the last observed phase is
 interpolated linearly between anchors, and the controlled weights' covariance is scaled
 per DOF, ``S -> D S D`` with ``D = diag(sqrt(s_d))`` over each DOF's ``N`` weights: the
@@ -39,6 +39,9 @@ __all__ = ["Calibration", "ANCHORS", "CALIBRATIONS", "check_calibration",
 ANCHORS = (0.0, 0.1, 0.3, 0.5, 0.8, 1.0)
 CALIBRATIONS = (None, "cv")
 _Z95 = 1.959963984540054
+#: Narrowing is bounded at a tenth of the posterior variance: a band is never reduced to
+#: the observation noise alone by a few dozen held-out demonstrations.
+_LOG2_MIN_SCALE = float(np.log2(0.1))
 
 
 @dataclass(frozen=True)
@@ -154,14 +157,14 @@ def cross_validated_calibration(model: InteractionPrimitives, demos: Demonstrati
 
 def _coverage_scale(err: np.ndarray, var: np.ndarray, alpha: float,
                     level: float = 0.95) -> float:
-    """Smallest ``s`` in ``[2^-30, 2^60]`` with ``mean(|err| <= 1.96 sqrt(s v + a)) >= level``.
+    """Smallest ``s`` in ``[0.1, 2^60]`` with ``mean(|err| <= 1.96 sqrt(s v + a)) >= level``.
 
     Bisection on ``log2 s``: the coverage grows with ``s``.
     """
     def covered(s: float) -> float:
         return float(np.mean(err ** 2 <= _Z95 ** 2 * (s * var + alpha)))
 
-    low, high = -30.0, 0.0                                # log2 of the scale
+    low, high = _LOG2_MIN_SCALE, 0.0                      # log2 of the scale
     if covered(2.0 ** low) >= level:
         return float(2.0 ** low)
     while covered(2.0 ** high) < level and high < 60:
@@ -179,9 +182,9 @@ def _held_out_errors(model: InteractionPrimitives, traj: np.ndarray, phases: np.
     obs, ctl = model.observed_dofs_, model.controlled_dofs_
     known = model.backends_["phase"][0] == "known"
     for a, fraction in enumerate(ANCHORS):
-        n_obs = int(round(fraction * len(traj)))
+        n_obs = min(int(round(fraction * len(traj))), len(traj) - 1)
         # score what is still to come: the readings after the last observed one
-        ahead = np.arange(min(n_obs, len(traj) - 1), len(traj))
+        ahead = np.arange(n_obs, len(traj))
         ahead = ahead[::max(1, ahead.size // 50)]
         rows = traj[:n_obs, obs]
         pred = model.predict(rows, phases=phases[:n_obs] if known or n_obs == 0 else None,

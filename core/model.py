@@ -112,10 +112,11 @@ class InteractionPrimitives:
     noise_scale_ : float
         ``observation_noise_`` over the weight fit's mean squared residual of the observed
         DOFs: chosen by cross-validation when ``observation_noise=None``, else 1.
-    regularisation_ : RegularisationChoice
+    regularisation_ : RegularisationChoice or None
         Every candidate floor and noise scale with its cross-validated prediction error at
         30 / 50 / 80 % observed
-        (:func:`mixip.regularisation.cross_validated_regularisation`).
+        (:func:`mixip.regularisation.cross_validated_regularisation`); ``None`` for a
+        loaded model.
     """
 
     def __init__(self, observed: str | None = None, *, basis: Any = "gaussian",
@@ -251,12 +252,17 @@ class InteractionPrimitives:
             The chosen observation noise variance; ``None`` when it was given.
         """
         name, estimator = mixture
-        floor = getattr(estimator, "covariance_floor", None)
+        params_of = getattr(estimator, "params", None)
+        floor = params_of().get("covariance_floor") if callable(params_of) else None
+        if floor is None and getattr(estimator, "covariance_floor", None) == "cv":
+            raise ValueError(f"mixture estimator {type(estimator).__name__}: "
+                             f"covariance_floor='cv' needs a params() method returning its "
+                             f"constructor keywords (see mixip.interfaces.MixtureEstimator)")
         obs_dofs, ctl_dofs, _, _ = _dof_indices(demos.agents, self.observed, basis.n_basis)
         weight_var = float(np.mean(np.var(wfit.weights, axis=0)))
         residual = self._noise(wfit.residual_var, obs_dofs, weight_var)
         fixed_floor = FALLBACK_FLOOR if floor in (None, "cv") else floor
-        params = estimator.params() if floor == "cv" else {}
+        params = params_of() if floor == "cv" else {}
         groups = labels
         if groups is None and floor == "cv" and name != "gaussian":
             provisional = type(estimator)(**{**params, "covariance_floor": FALLBACK_FLOOR})
@@ -310,6 +316,21 @@ class InteractionPrimitives:
             np.array([c[o] for c in mixture.covariances]),
             np.log(mixture.weights), self.observed_dofs_.size,
             low_rank=None if low_rank is None else low_rank.take(self._obs_idx))
+
+    def restore_regularisation(self) -> None:
+        """Set ``covariance_floor_`` and ``noise_scale_`` of a loaded model from its state.
+
+        The floor is the estimator's saved one; the scale is ``observation_noise_`` over the
+        fit residual; ``regularisation_`` (the candidates' errors) is not saved: ``None``.
+        """
+        self._check_fitted("restore_regularisation")
+        estimator = self.backends_["mixture"][1]
+        params_of = getattr(estimator, "params", None)
+        self.covariance_floor_ = (params_of().get("covariance_floor")
+                                  if callable(params_of) else None)
+        residual = float(np.mean(self.residual_var_[self.observed_dofs_]))
+        self.noise_scale_ = self.observation_noise_ / residual if residual > 0 else 1.0
+        self.regularisation_ = None
 
     def _noise(self, residual_var: np.ndarray, obs_dofs: np.ndarray, scale: float) -> float:
         """The ``alpha`` of eq. 3.22: given, or the observed DOFs' mean fit residual."""

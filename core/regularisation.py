@@ -50,9 +50,12 @@ NOISE_SCALE_GRID = (1.0, 2.0, 4.0, 8.0)
 FRACTIONS = (0.3, 0.5, 0.8)
 #: Relative margin within which a smaller floor is preferred to the best-scoring one.
 TIE = 0.01
-#: Floor used when no task has the 3 demonstrations a cross-validation needs.
+#: Floor used when no task has the 6 demonstrations a cross-validation needs.
 FALLBACK_FLOOR = 1e-3
 _MAX_FOLDS = 5
+#: Demonstrations a task needs to be cross-validated: with fewer, each fold's covariance
+#: rests on 4 or fewer demonstrations and the held-out error cannot tell candidates apart.
+_MIN_TASK = 6
 _MAX_SCORED = 40  # held-out demonstrations scored in all, at most (large sets)
 
 
@@ -271,7 +274,7 @@ def cross_validated_regularisation(trajectories: Sequence[np.ndarray], weights: 
     groups : ndarray of int, shape (n_demos,), optional
         Task labels: each task is centred on its own mean and gets its own covariance, so
         the choice is made for the within-task covariances of a mixture. Tasks of fewer
-        than 3 demonstrations are not scored; with none left the choice is
+        than 6 demonstrations are not scored; with none left the choice is
         :data:`FALLBACK_FLOOR` and a scale of 1 (or the single candidates given).
     rng : Generator, optional
         Shuffles the fold assignment (default: a fixed order).
@@ -298,7 +301,7 @@ def _cross_validate(trajectories: Sequence[np.ndarray], weights: np.ndarray, bas
                                                      indexing="ij"))
     n = weights.shape[0]
     groups = np.zeros(n, dtype=int) if groups is None else np.asarray(groups)
-    labels = [lab for lab in np.unique(groups) if np.sum(groups == lab) >= 3]
+    labels = [lab for lab in np.unique(groups) if np.sum(groups == lab) >= _MIN_TASK]
     errors = np.zeros((grid_f.size, len(FRACTIONS)))
     if not labels or grid_f.size == 1:
         floor = float(floors[0]) if len(floors) == 1 else FALLBACK_FLOOR
@@ -325,7 +328,8 @@ def _cross_validate(trajectories: Sequence[np.ndarray], weights: np.ndarray, bas
                 train.mean(axis=0), regularised_covariance(train, 0.0), stats, obs_idx,
                 ctl_idx, grid_s * residual_noise, grid_f)
     errors /= n_scored
-    score = np.max(np.log(errors / errors.min(axis=0)), axis=1)
+    tiny = 1e-300 + 1e-12 * float(np.max(errors, initial=0.0))
+    score = np.max(np.log((errors + tiny) / (errors.min(axis=0) + tiny)), axis=1)
     tied = np.flatnonzero(score <= score.min() + np.log1p(TIE))
     best = tied[np.lexsort((grid_s[tied], grid_f[tied]))[0]]
     return RegularisationChoice(float(grid_f[best]), float(grid_s[best]), grid_f, grid_s,

@@ -75,7 +75,8 @@ def test_coverage_scale_solves_for_the_band():
     var = rng.uniform(0.5, 2.0, 20000)
     err = rng.standard_normal(20000) * np.sqrt(4.0 * var)
     assert _coverage_scale(err, var, 0.0) == pytest.approx(4.0, rel=0.05)
-    assert _coverage_scale(0.1 * err, var, 0.0) == pytest.approx(0.04, rel=0.05)  # narrows
+    assert _coverage_scale(0.3 * err, var, 0.0) == pytest.approx(0.36, rel=0.05)  # narrows
+    assert _coverage_scale(0.1 * err, var, 0.0) == pytest.approx(0.1)         # bounded
 
 
 def test_interpolation_between_anchors():

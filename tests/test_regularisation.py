@@ -88,9 +88,9 @@ def test_cross_validation_is_on_the_grid_and_deterministic():
 
 
 def test_tasks_too_small_to_cross_validate_get_the_fallback():
-    train, basis, wfit, obs, ctl = _problem(n_demos=4)
+    train, basis, wfit, obs, ctl = _problem(n_demos=10)
     choice = cross_validated_regularisation(list(train), wfit.weights, basis, obs, ctl, 1e-4,
-                                            groups=np.array([0, 0, 1, 1]))
+                                            groups=np.array([0] * 5 + [1] * 5))
     assert (choice.floor, choice.noise_scale) == (FALLBACK_FLOOR, 1.0)
     assert np.all(np.isnan(choice.errors))
 
@@ -117,6 +117,41 @@ def test_saved_model_keeps_the_chosen_floor(tmp_path):
     np.testing.assert_array_equal(loaded.mixture_.covariances, model.mixture_.covariances)
     assert loaded.backends_["mixture"][1].covariance_floor == model.covariance_floor_
     assert loaded.observation_noise_ == model.observation_noise_
+    assert loaded.covariance_floor_ == model.covariance_floor_
+    assert loaded.noise_scale_ == pytest.approx(model.noise_scale_, rel=1e-12)
+    assert loaded.regularisation_ is None
+
+
+def test_constant_controlled_agent_does_not_break_the_choice():
+    from mixip.family import reaching_pair
+
+    trajs = reaching_pair(12, rng=2)
+    for t in trajs:
+        t[:, 6:] = 0.0
+    agents = [mixip.Agent("leader", 6), mixip.Agent("follower", 6)]
+    model = mixip.InteractionPrimitives(observed="leader", n_basis=6).fit(
+        mixip.DemonstrationSet(trajs, agents))
+    assert model.covariance_floor_ in FLOOR_GRID
+
+
+def test_small_tasks_are_not_cross_validated():
+    member = benchmark_family(["few"], n_test=1)[0]
+    model = mixip.InteractionPrimitives(observed="leader", n_basis=6).fit(
+        member.train.subset(range(5)))
+    assert (model.covariance_floor_, model.noise_scale_) == (FALLBACK_FLOOR, 1.0)
+
+
+def test_an_estimator_without_params_cannot_ask_for_cv():
+    class Bare:
+        covariance_floor = "cv"
+
+        def fit(self, weights, *, labels=None, rng=None):
+            raise AssertionError("not reached")
+
+    member = benchmark_family(["few"], n_test=1)[0]
+    with pytest.raises(ValueError, match=r"mixture estimator Bare: covariance_floor='cv' "
+                                         r"needs a params\(\) method"):
+        mixip.InteractionPrimitives(observed="leader", mixture=Bare()).fit(member.train)
 
 
 def test_floor_validation_messages():
