@@ -270,6 +270,10 @@ class InteractionPrimitives:
                                      rng=np.random.default_rng(rng.integers(2**63)))
             groups = np.argmax(component_log_densities(
                 wfit.weights, fitted.means, fitted.covariances), axis=1)
+            if isinstance(params.get("n_components"), str):
+                # the number of components does not depend on the floor: keep the one the
+                # provisional fit chose instead of choosing it again
+                params = {**params, "n_components": fitted.n_components}
         choice = cross_validated_regularisation(
             list(demos), wfit.weights, basis, obs_dofs, ctl_dofs, residual,
             floors=FLOOR_GRID if floor == "cv" else (fixed_floor,),
