@@ -52,7 +52,7 @@ REGULARISERS: dict[str, dict[str, Any]] = {
     "floor 0": {"mixture_params": {"covariance_floor": 0.0}},
     "floor 1e-3": {"mixture_params": {"covariance_floor": 1e-3}},
     "floor 0.05 (old default)": {"mixture_params": {"covariance_floor": 0.05}},
-    "Ledoit-Wolf": {"mixture": "ledoit-wolf"},
+    "Ledoit-Wolf": {"mixture": LedoitWolfWeights()},
 }
 
 
@@ -79,11 +79,8 @@ def _pct(score: HeldOutScore) -> str:
 
 
 def _fit(train: DemonstrationSet, **kwargs: Any) -> InteractionPrimitives:
-    mixture = kwargs.pop("mixture", "gaussian")
-    if mixture == "ledoit-wolf":
-        mixture = LedoitWolfWeights()
-    return InteractionPrimitives(observed="leader", n_basis=15, mixture=mixture,
-                                 random_state=0, **kwargs).fit(train)
+    return InteractionPrimitives(observed="leader", n_basis=15, random_state=0,
+                                 **kwargs).fit(train)
 
 
 def benchmark_rows(repeats: int, quick: bool, say: Callable[[str], None]) -> list[BenchRow]:
@@ -97,7 +94,7 @@ def benchmark_rows(repeats: int, quick: bool, say: Callable[[str], None]) -> lis
         say(f"family member {name}: {len(REGULARISERS)} regularisers, {len(test)} held out")
         plain = _scores(_fit(train, **REGULARISERS["floor 0"]), test)
         for label, kwargs in REGULARISERS.items():
-            model = _fit(train, **dict(kwargs))
+            model = _fit(train, **kwargs)
             rmse = _scores(model, test)
             chosen = (f" (floor {model.covariance_floor_:g})"
                       if label == "cv floor (default)" else "")

@@ -321,13 +321,13 @@ class InteractionPrimitives:
             np.log(mixture.weights), self.observed_dofs_.size,
             low_rank=None if low_rank is None else low_rank.take(self._obs_idx))
 
-    def restore_regularisation(self) -> None:
+    def _restore_regularisation(self) -> None:
         """Set ``covariance_floor_`` and ``noise_scale_`` of a loaded model from its state.
 
         The floor is the estimator's saved one; the scale is ``observation_noise_`` over the
         fit residual; ``regularisation_`` (the candidates' errors) is not saved: ``None``.
         """
-        self._check_fitted("restore_regularisation")
+        self._check_fitted("restoring its regularisation")
         estimator = self.backends_["mixture"][1]
         params_of = getattr(estimator, "params", None)
         self.covariance_floor_ = (params_of().get("covariance_floor")

@@ -406,5 +406,5 @@ def load_model(path: str | Path) -> InteractionPrimitives:
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
         raise ModelFileError(f"'{path}' is corrupted: {type(exc).__name__}: {exc}") from exc
     model.observation_noise_ = alpha  # the value the saved model used, exactly
-    model.restore_regularisation()
+    model._restore_regularisation()
     return model
