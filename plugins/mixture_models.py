@@ -15,8 +15,19 @@ The number of components ``n_components`` is an int or chosen from the data:
   not used for the choice: with a dozen demonstrations per component in hundreds of
   dimensions their held-out likelihood always favours ``K = 1``.
 
-Clustering runs on standardised weights (each weight divided by its standard deviation
-over the demonstrations) because the weights of different DOFs have different scales.
+The GMM clusters the demonstrations, by default (``clustering="pca"``), on the scores of
+the centred weights' ``K`` leading principal components, in the data's own units
+(:func:`principal_scores`); there a full-covariance EM has several demonstrations per
+parameter direction. Standardising every weight to unit variance first
+(``clustering="standardised"``, the choice of ``K`` and the mixture of PPCA) gives a weight
+that hardly varies over the demonstrations - a DOF that barely moves, the first weights of
+movements that all start at rest, a per-demonstration posture offset - as much say as the
+movement that tells the tasks apart: with hundreds of weights and a dozen demonstrations
+per task the clusters then follow that noise. Measured on the overlapping reaches of
+``tests/test_recognition.py`` (two agents of 24 DOFs, 4 tasks, 10 demonstrations each,
+eight training sets): mean adjusted Rand index of the partition 0.60 standardised and 0.83
+on the principal scores with 6 bases, 0.50 and 0.79 with 8, 0.16 and 0.80 when 16 of the 24
+joints barely move. Rescale the recordings first if their DOFs have very different units.
 """
 
 from __future__ import annotations
@@ -33,9 +44,11 @@ from mixip.validation import check_int
 
 from .mixtures import GaussianWeights
 
-__all__ = ["GaussianMixtureWeights", "MPPCAWeights", "select_n_components"]
+__all__ = ["GaussianMixtureWeights", "MPPCAWeights", "principal_scores",
+           "select_n_components"]
 
 _SELECTORS = ("gmeans", "bic", "cv")
+_CLUSTERINGS = ("pca", "standardised")
 
 
 def _standardise(weights: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -43,6 +56,30 @@ def _standardise(weights: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
     std = weights.std(axis=0)
     std = np.where(std > 1e-12 * max(float(std.max()), 1e-300), std, 1.0)
     return (weights - mean) / std, mean, std
+
+
+def principal_scores(weights: np.ndarray, n_dims: int) -> np.ndarray:
+    """Scores of the centred weights on their ``n_dims`` leading principal components.
+
+    In the weights' own units (no per-weight standardisation), divided by one common scale
+    so that the scores' mean variance is 1 (``reg_covar`` of the clustering is relative).
+
+    Parameters
+    ----------
+    weights : ndarray, shape (n_demos, n_weights)
+    n_dims : int
+        Components kept (at most ``min(n_demos - 1, n_weights)``, at least 1).
+
+    Returns
+    -------
+    ndarray, shape (n_demos, r)
+    """
+    dev = weights - weights.mean(axis=0)
+    u, s, _ = np.linalg.svd(dev, full_matrices=False)
+    r = max(1, min(int(n_dims), weights.shape[0] - 1, weights.shape[1]))
+    scores = u[:, :r] * s[:r]
+    scale = np.sqrt(np.mean(np.var(scores, axis=0)))
+    return scores / scale if scale > 0 else scores
 
 
 def _seed(rng: np.random.Generator) -> int:
@@ -184,9 +221,10 @@ class _Selecting:
 class GaussianMixtureWeights(_Selecting):
     """Gaussian mixture over the weights by EM with k-means initialisation (Algorithm 1).
 
-    scikit-learn's ``GaussianMixture`` clusters the standardised weights (full covariances,
-    ``reg_covar`` in standardised units); the components are then re-estimated in weight
-    units from its responsibilities (eq. 3.30-3.32) with the relative diagonal floor.
+    scikit-learn's ``GaussianMixture`` (full covariances, ``reg_covar`` relative to the
+    features' mean variance) clusters the demonstrations on the features of ``clustering``;
+    the components are then re-estimated in weight units from its responsibilities
+    (eq. 3.30-3.32) with the relative diagonal floor.
 
     Parameters
     ----------
@@ -209,19 +247,32 @@ class GaussianMixtureWeights(_Selecting):
         EM restarts (best log-likelihood kept).
     max_iter : int
         EM iterations per restart.
+    clustering : {"pca", "standardised"}
+        Features the EM clusters: ``"pca"`` (default), the scores of the centred weights on
+        their ``K`` leading principal components, in the data's units
+        (:func:`principal_scores`); ``"standardised"``, every weight divided by its
+        standard deviation over the demonstrations (for DOFs of very different units; a
+        weight that barely varies then weighs as much as the movement, see the module
+        docstring).
     """
 
     def __init__(self, n_components: int | str = "gmeans", covariance_floor: str | float = "cv",
                  max_components: int = 8, significance: float = 1e-4, cv_folds: int = 5,
-                 n_jobs: int | None = None, n_init: int = 3, max_iter: int = 200) -> None:
+                 n_jobs: int | None = None, n_init: int = 3, max_iter: int = 200,
+                 clustering: str = "pca") -> None:
         super().__init__(n_components, covariance_floor, max_components, significance,
                          cv_folds, n_jobs)
         self.n_init = check_int(n_init, "n_init", minimum=1)
         self.max_iter = check_int(max_iter, "max_iter", minimum=1)
+        if clustering not in _CLUSTERINGS:
+            raise ValueError(f"clustering must be one of {list(_CLUSTERINGS)}, "
+                             f"got {clustering!r}")
+        self.clustering = clustering
 
     def params(self) -> dict[str, Any]:
         """Keyword arguments that rebuild this estimator."""
-        return {**self._common_params(), "n_init": self.n_init, "max_iter": self.max_iter}
+        return {**self._common_params(), "n_init": self.n_init, "max_iter": self.max_iter,
+                "clustering": self.clustering}
 
     def _fit_fixed(self, weights: np.ndarray, k: int,
                    rng: np.random.Generator) -> WeightMixture:
@@ -229,11 +280,14 @@ class GaussianMixtureWeights(_Selecting):
             return GaussianWeights(self.covariance_floor).fit(weights)
         from sklearn.mixture import GaussianMixture
 
-        std, _, _ = _standardise(weights)
+        if self.clustering == "pca":
+            features = principal_scores(weights, k)
+        else:
+            features = _standardise(weights)[0]
         gm = GaussianMixture(k, covariance_type="full", reg_covar=1e-2, n_init=self.n_init,
                              max_iter=self.max_iter, init_params="kmeans",
-                             random_state=_seed(rng)).fit(std)
-        return weighted_components(weights, gm.predict_proba(std),
+                             random_state=_seed(rng)).fit(features)
+        return weighted_components(weights, gm.predict_proba(features),
                                    resolved_floor(self.covariance_floor))
 
 
