@@ -127,7 +127,8 @@ def cross_validated_calibration(model: InteractionPrimitives, demos: Demonstrati
     # chosen by cross-validation are the ones calibrated, not each fold's own choice
     params = {**model.get_params(), "calibration": None,
               "mixture": model.backends_["mixture"][1], "mixture_params": None,
-              "observation_noise": model.observation_noise_}
+              "observation_noise": model.observation_noise_,
+              "noise_correlation": model.noise_correlation_}
     errors: list[list[np.ndarray]] = [[] for _ in ANCHORS]
     variances: list[list[np.ndarray]] = [[] for _ in ANCHORS]
     noise = []

@@ -18,7 +18,7 @@ positive semi-definite; no explicit inverse is formed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -176,6 +176,15 @@ class BlockPosterior:
         """Posterior over components ``p(k | readings)``, shape ``(K,)`` (log-space softmax)."""
         lw = self.log_weights - logsumexp(self.log_weights)
         return np.exp(lw)
+
+    def shifted(self, log_factor: float) -> BlockPosterior:
+        """The same posterior with ``log_factor`` added to every ``log_weights`` entry.
+
+        (The log Jacobian of whitened readings, :func:`mixip.noise.whiten`.)
+        """
+        if log_factor == 0.0:
+            return self
+        return replace(self, log_weights=self.log_weights + log_factor)
 
     def expected_readings(self, phi: np.ndarray) -> np.ndarray:
         """Mean reading of each component at a phase with basis row ``phi``, shape ``(K, P)``."""

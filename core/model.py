@@ -20,6 +20,7 @@ from .gaussian import (
     trajectory_moments,
 )
 from .interfaces import Link, WeightMixture
+from .noise import CORRELATION_GRID, check_correlation, whiten
 from .prediction import Prediction
 from .registry import default_registries
 from .regularisation import (
@@ -67,6 +68,12 @@ class InteractionPrimitives:
         residual of the weight fit over the observed agent's DOFs times a scale chosen by
         cross-validated prediction error (``noise_scale_``); the value in use is
         ``observation_noise_``.
+    noise_correlation : float, optional
+        Correlation ``rho`` in ``[0, 1)`` of consecutive readings' observation noise (a
+        first-order autoregression per DOF, :mod:`mixip.noise`); 0 is the thesis's white
+        noise. ``None``: chosen with the noise scale by cross-validated prediction error;
+        the value in use is ``noise_correlation_``. Readings given to :meth:`condition`,
+        :meth:`predict` and a session are taken to be consecutive.
     ridge : float
         Relative ridge of the weight fit (:func:`mixip.fitting.fit_weights`).
     prediction : {"soft", "hard"}
@@ -98,6 +105,8 @@ class InteractionPrimitives:
         composed into one joint (:func:`mixip.chain.compose_links`).
     observation_noise_ : float
         The ``alpha`` in use.
+    noise_correlation_ : float
+        The ``rho`` in use.
     residual_var_ : ndarray, shape (n_dofs,)
         Mean squared residual of the weight fit per DOF.
     lengths_ : ndarray of int, shape (n_demos,)
@@ -113,8 +122,8 @@ class InteractionPrimitives:
         ``observation_noise_`` over the weight fit's mean squared residual of the observed
         DOFs: chosen by cross-validation when ``observation_noise=None``, else 1.
     regularisation_ : RegularisationChoice or None
-        Every candidate floor and noise scale with its cross-validated prediction error at
-        30 / 50 / 80 % observed
+        Every candidate floor, noise scale and correlation with its cross-validated
+        prediction error at 30 / 50 / 80 % observed
         (:func:`mixip.regularisation.cross_validated_regularisation`); ``None`` for a
         loaded model.
     """
@@ -122,7 +131,8 @@ class InteractionPrimitives:
     def __init__(self, observed: str | None = None, *, basis: Any = "gaussian",
                  n_basis: int = 15, mixture: Any = "gaussian", phase: Any = "known",
                  strategy: Any = "one-to-all", observation_noise: float | None = None,
-                 ridge: float = 1e-6, prediction: str = "soft",
+                 noise_correlation: float | None = None, ridge: float = 1e-6,
+                 prediction: str = "soft",
                  basis_params: dict | None = None, mixture_params: dict | None = None,
                  phase_params: dict | None = None, strategy_params: dict | None = None,
                  calibration: str | None = None, random_state: Any = None) -> None:
@@ -133,6 +143,7 @@ class InteractionPrimitives:
         self.phase = phase
         self.strategy = strategy
         self.observation_noise = observation_noise
+        self.noise_correlation = noise_correlation
         self.ridge = ridge
         self.prediction = prediction
         self.basis_params = basis_params
@@ -153,8 +164,8 @@ class InteractionPrimitives:
         """The constructor parameters (scikit-learn convention)."""
         return {name: getattr(self, name) for name in (
             "observed", "basis", "n_basis", "mixture", "phase", "strategy",
-            "observation_noise", "ridge", "prediction", "basis_params", "mixture_params",
-            "phase_params", "strategy_params", "calibration", "random_state")}
+            "observation_noise", "noise_correlation", "ridge", "prediction", "basis_params",
+            "mixture_params", "phase_params", "strategy_params", "calibration", "random_state")}
 
     def _resolve(self) -> dict[str, Any]:
         """Validate the parameters and build the backends (``{kind: (name, object)}``)."""
@@ -162,6 +173,8 @@ class InteractionPrimitives:
         check_positive_float(self.ridge, "ridge", allow_zero=True)
         if self.observation_noise is not None:
             check_positive_float(self.observation_noise, "observation_noise")
+        if self.noise_correlation is not None:
+            check_correlation(self.noise_correlation)
         if self.prediction not in _PREDICTIONS:
             raise ValueError(f"prediction must be 'soft' or 'hard', got {self.prediction!r}")
         check_calibration(self.calibration)
@@ -215,8 +228,8 @@ class InteractionPrimitives:
         basis = built["basis"][1]
         wfit = fit_weights(demos, basis, ridge=self.ridge)
         rng = as_generator(self.random_state)
-        built["mixture"], alpha = self._regularise(built["mixture"], basis, wfit, demos,
-                                                   labels_arr, rng)
+        built["mixture"], alpha, rho = self._regularise(built["mixture"], basis, wfit, demos,
+                                                        labels_arr, rng)
         if is_single_link(links):
             link_mixtures = [built["mixture"][1].fit(wfit.weights, labels=labels_arr, rng=rng)]
         else:
@@ -226,6 +239,7 @@ class InteractionPrimitives:
                          link_mixtures, demos.lengths)
         if alpha is not None:
             self.observation_noise_ = alpha
+        self.noise_correlation_ = rho
         if self.calibration == "cv":
             self.calibration_ = cross_validated_calibration(
                 self, demos, labels_arr, rng=as_generator(self.random_state))
@@ -233,11 +247,12 @@ class InteractionPrimitives:
 
     def _regularise(self, mixture: tuple[str, Any], basis: Any, wfit: WeightFit,
                     demos: DemonstrationSet, labels: np.ndarray | None,
-                    rng: np.random.Generator) -> tuple[tuple[str, Any], float | None]:
+                    rng: np.random.Generator
+                    ) -> tuple[tuple[str, Any], float | None, float]:
         """Choose the covariance floor and the observation noise from the data.
 
         The estimator's ``covariance_floor="cv"`` (the default) and the model's
-        ``observation_noise=None`` are chosen together by
+        ``observation_noise=None`` and ``noise_correlation=None`` are chosen together by
         :func:`mixip.regularisation.cross_validated_regularisation`, for the observed agent
         against all controlled agents, within each task label or, for an unsupervised
         mixture, within the components of a provisional fit with
@@ -250,6 +265,8 @@ class InteractionPrimitives:
             The estimator, rebuilt with the chosen floor when it was ``"cv"``.
         alpha : float or None
             The chosen observation noise variance; ``None`` when it was given.
+        rho : float
+            The noise correlation, chosen or given.
         """
         name, estimator = mixture
         params_of = getattr(estimator, "params", None)
@@ -278,6 +295,8 @@ class InteractionPrimitives:
             list(demos), wfit.weights, basis, obs_dofs, ctl_dofs, residual,
             floors=FLOOR_GRID if floor == "cv" else (fixed_floor,),
             noise_scales=NOISE_SCALE_GRID if self.observation_noise is None else (1.0,),
+            correlations=(CORRELATION_GRID if self.noise_correlation is None
+                          else (float(self.noise_correlation),)),
             groups=groups)
         self.regularisation_ = choice
         self.noise_scale_ = choice.noise_scale
@@ -285,7 +304,7 @@ class InteractionPrimitives:
         if floor == "cv":
             mixture = (name, type(estimator)(**{**params, "covariance_floor": choice.floor}))
         alpha = None if self.observation_noise is not None else residual * choice.noise_scale
-        return mixture, alpha
+        return mixture, alpha, choice.correlation
 
     def _set_fitted(self, agents: tuple[Agent, ...], built: dict[str, Any], links: list[Link],
                     weights: np.ndarray, residual_var: np.ndarray,
@@ -301,6 +320,8 @@ class InteractionPrimitives:
         self.controlled_ = tuple(a.name for a in agents if a.name != self.observed)
         self.weights_ = weights
         self.residual_var_ = residual_var
+        self.noise_correlation_ = (0.0 if self.noise_correlation is None
+                                   else float(self.noise_correlation))
         self.lengths_ = None if lengths is None else np.asarray(lengths, dtype=np.int64)
         self.calibration_: Calibration | None = None
         mixture = (link_mixtures[0] if is_single_link(links)
@@ -434,8 +455,9 @@ class InteractionPrimitives:
         if ph.shape != (rows.shape[0],):
             raise ValueError(f"expected {rows.shape[0]} phases (one per observed row), "
                              f"got {ph.shape[0]}")
-        return self.observed_prior_.condition_batch(self.basis_(ph), rows,
-                                                    self.observation_noise_), ph
+        phis, white, log_jacobian = whiten(self.basis_(ph), rows, self.noise_correlation_)
+        posterior = self.observed_prior_.condition_batch(phis, white, self.observation_noise_)
+        return posterior.shifted(log_jacobian), ph
 
     def predict(self, observed_rows: Any, phases: Any = None, at: Any = None) -> Prediction:
         """Predict the controlled agents from a partial observation of the observed agent.

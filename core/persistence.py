@@ -10,10 +10,10 @@ metadata's ``links``. A mixture with a low-rank form (mixture of PPCA) adds
 calibrated model ``calibration_phases`` and ``calibration_scales``; ``lengths`` holds the
 training demonstrations' numbers of readings.
 The metadata holds the agents, the backends (registered name and full parameters), the
-scalar settings, ``observation_noise_`` and (optional) ``constructor_params``: the
-``*_params`` and ``random_state`` as given, so a loaded model's ``get_params()`` equals the
-saved one's. Loading uses ``numpy.load(allow_pickle=False)`` and checks every array's
-dtype, shape and finiteness.
+scalar settings, ``observation_noise_``, ``noise_correlation_`` and (optional)
+``constructor_params``: the ``*_params`` and ``random_state`` as given, so a loaded
+model's ``get_params()`` equals the saved one's. Loading uses
+``numpy.load(allow_pickle=False)`` and checks every array's dtype, shape and finiteness.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from .calibration import Calibration, check_calibration
 from .errors import ModelFileError, UnknownPluginError
 from .gaussian import LowRank
 from .interfaces import Link, WeightMixture
+from .noise import check_correlation
 from .validation import check_int, check_positive_float
 
 if TYPE_CHECKING:
@@ -139,6 +140,8 @@ def save_model(model: InteractionPrimitives, path: str | Path, *,
         "backends": backends,
         "observation_noise": model.observation_noise,
         "observation_noise_": model.observation_noise_,
+        "noise_correlation": model.noise_correlation,
+        "noise_correlation_": model.noise_correlation_,
         "ridge": model.ridge,
         "prediction": model.prediction,
         "n_basis": model.n_basis,
@@ -381,6 +384,8 @@ def load_model(path: str | Path) -> InteractionPrimitives:
             strategy=backends["strategy"]["name"],
             observation_noise=None if noise is None else check_positive_float(
                 noise, "observation_noise"),
+            noise_correlation=None if meta.get("noise_correlation") is None
+            else check_correlation(meta["noise_correlation"]),
             ridge=check_positive_float(meta["ridge"], "ridge", allow_zero=True),
             prediction=meta["prediction"],
             basis_params=ctor["basis_params"], mixture_params=ctor["mixture_params"],
@@ -389,6 +394,8 @@ def load_model(path: str | Path) -> InteractionPrimitives:
         if model.prediction not in ("soft", "hard"):
             raise ValueError(f"prediction must be 'soft' or 'hard', got {model.prediction!r}")
         alpha = check_positive_float(meta["observation_noise_"], "observation_noise_")
+        # files written before the noise correlation existed used white noise
+        rho = check_correlation(meta.get("noise_correlation_", 0.0), "noise_correlation_")
         n_dofs = sum(a.dofs for a in agents)
         _check_shapes(path, arrays, n_dofs, n_dofs * built["basis"][1].n_basis)
         links = built["strategy"][1].plan(tuple(a.name for a in agents), meta["observed"])
@@ -406,5 +413,6 @@ def load_model(path: str | Path) -> InteractionPrimitives:
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
         raise ModelFileError(f"'{path}' is corrupted: {type(exc).__name__}: {exc}") from exc
     model.observation_noise_ = alpha  # the value the saved model used, exactly
+    model.noise_correlation_ = rho
     model._restore_regularisation()
     return model

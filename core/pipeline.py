@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .interfaces import PhaseEstimate
+from .noise import whiten_step
 from .validation import check_int
 
 if TYPE_CHECKING:
@@ -267,6 +268,9 @@ class EstimatePhase(_Handler):
 class Condition(_Handler):
     """Condition the observed weights on the reading (eq. 3.17-3.19, block sparse).
 
+    With correlated noise (``model.noise_correlation_ > 0``) the reading is whitened
+    against the previous accepted one first (:func:`mixip.noise.whiten_step`).
+
     A phase estimator that filters the weights jointly with the phase hands over its own
     posterior (``PhaseEstimate.posterior``); it is adopted as it is, since it accounts for
     the phase's uncertainty at every past reading, which conditioning at the point
@@ -279,9 +283,12 @@ class Condition(_Handler):
         s = self.session
         ctx.basis_row = s.model.basis_(np.array([ctx.estimate.phase]))[0]
         own = ctx.estimate.posterior
+        previous, s.previous_reading = s.previous_reading, (ctx.basis_row, ctx.z)
         if own is None:
-            s.posterior = s.posterior.condition_reading(ctx.basis_row, ctx.z,
-                                                        s.model.observation_noise_)
+            phi, z, log_jacobian = whiten_step(ctx.basis_row, ctx.z, previous,
+                                               s.model.noise_correlation_)
+            s.posterior = s.posterior.condition_reading(
+                phi, z, s.model.observation_noise_).shifted(log_jacobian)
             return
         want = s.prior.means.shape
         got = np.shape(getattr(own, "means", None))
@@ -362,6 +369,8 @@ class Session:
         The model's prior over the observed weights.
     posterior : BlockPosterior
         The current posterior (prior conditioned on every accepted reading).
+    previous_reading : (ndarray, ndarray) or None
+        Basis row and reading of the last accepted reading (whitening correlated noise).
     halted : bool
     reason : str or None
     """
@@ -400,6 +409,7 @@ class Session:
         """Forget every reading: back to the prior, not halted, no command."""
         self.tracker = self.model.backends_["phase"][1].start(self.model)
         self.posterior = self.prior
+        self.previous_reading: tuple[np.ndarray, np.ndarray] | None = None
         self.halted = False
         self.reason: str | None = None
         self.last_t: float | None = None
@@ -541,5 +551,7 @@ class Session:
         posterior, ph = self.model._condition(observed_rows, phases)
         self.posterior = posterior
         if ph.size:
+            self.previous_reading = (self.model.basis_(ph[-1:])[0],
+                                     np.atleast_2d(np.asarray(observed_rows, dtype=float))[-1])
             self.tracker.batch(np.atleast_2d(observed_rows), ph)
             self.last_estimate = PhaseEstimate(float(ph[-1]), 0.0)

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from .noise import CORRELATION_GRID, whiten
 from .validation import check_positive_float
 
 __all__ = ["FLOOR_GRID", "NOISE_SCALE_GRID", "FRACTIONS", "FALLBACK_FLOOR", "TIE",
@@ -45,7 +46,7 @@ FLOOR_GRID = (0.0, 1e-4, 1e-3, 1e-2, 0.1)
 #: Candidate multipliers of the weight fit's residual as the observation noise ``alpha``:
 #: readings deviate from a demonstration's Gaussian model in runs (time warps, shapes the
 #: basis cannot follow), so the residual of one fit understates the noise a prefix carries.
-NOISE_SCALE_GRID = (1.0, 2.0, 4.0, 8.0)
+NOISE_SCALE_GRID = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)
 #: Observed fractions at which the held-out prediction is scored.
 FRACTIONS = (0.3, 0.5, 0.8)
 #: Relative margin within which a smaller floor is preferred to the best-scoring one.
@@ -57,6 +58,7 @@ _MAX_FOLDS = 5
 #: rests on 4 or fewer demonstrations and the held-out error cannot tell candidates apart.
 _MIN_TASK = 6
 _MAX_SCORED = 40  # held-out demonstrations scored in all, at most (large sets)
+_AGGREGATE = "geometric"
 
 
 def check_floor(value: Any, name: str = "covariance_floor") -> str | float:
@@ -144,8 +146,10 @@ class RegularisationChoice:
         The relative covariance floor.
     noise_scale : float
         The multiplier of the fit residual used as the observation noise ``alpha``.
-    floors, noise_scales : ndarray, shape (n_candidates,)
-        The candidates (every pair of the two grids).
+    correlation : float
+        The correlation ``rho`` of consecutive readings' noise (:mod:`mixip.noise`).
+    floors, noise_scales, correlations : ndarray, shape (n_candidates,)
+        The candidates scored.
     errors : ndarray, shape (n_candidates, len(FRACTIONS))
         Cross-validated mean squared error of the remaining controlled readings of each
         candidate at each fraction (``nan`` when nothing was cross-validated).
@@ -153,22 +157,31 @@ class RegularisationChoice:
 
     floor: float
     noise_scale: float
+    correlation: float
     floors: np.ndarray
     noise_scales: np.ndarray
+    correlations: np.ndarray
     errors: np.ndarray
 
 
 def prefix_stats(traj: np.ndarray, basis: Any, obs_dofs: np.ndarray, ctl_dofs: np.ndarray,
-                 fractions: Sequence[float] = FRACTIONS) -> list[PrefixStats]:
-    """:class:`PrefixStats` of a demonstration (shape (n_steps, D)) at each fraction."""
+                 fractions: Sequence[float] = FRACTIONS, correlation: float = 0.0
+                 ) -> list[PrefixStats]:
+    """:class:`PrefixStats` of a demonstration (shape (n_steps, D)) at each fraction.
+
+    ``correlation`` is the ``rho`` of the readings' AR(1) noise: the prefix is whitened
+    first (:func:`mixip.noise.whiten`), so the statistics are those of the whitened
+    pseudo-readings.
+    """
     length = traj.shape[0]
     phi = basis(np.linspace(0.0, 1.0, length))
     out = []
     for frac in fractions:
         n_obs = min(max(1, int(round(frac * length))), length - 1)
-        p_p, p_r = phi[:n_obs], phi[n_obs:]
+        p_r = phi[n_obs:]
+        p_p, y_p, _ = whiten(phi[:n_obs], traj[:n_obs][:, obs_dofs], correlation)
         q_p, r_p = np.linalg.qr(p_p)                 # Phi_p = Q R, so Phi_p^T Phi_p = R^T R
-        z = (q_p.T @ traj[:n_obs][:, obs_dofs]).T.ravel()
+        z = (q_p.T @ y_p).T.ravel()
         y_r = traj[n_obs:][:, ctl_dofs]
         out.append(PrefixStats(r_p, z, p_r.T @ p_r, (p_r.T @ y_r).T,
                                float(np.sum(y_r * y_r)), y_r.size))
@@ -203,9 +216,9 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
 
     Returns
     -------
-    ndarray, shape (n_candidates, n_fractions)
-        Summed over the held-out demonstrations: each one's mean squared error of the
-        remaining controlled readings.
+    ndarray, shape (n, n_candidates, n_fractions)
+        Each held-out demonstration's mean squared error of its remaining controlled
+        readings.
     """
     n_basis = stats[0][0].lt.shape[1] if stats else 1
     p = obs_idx.size // n_basis
@@ -214,10 +227,10 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
     s_co = cov[np.ix_(ctl_idx, obs_idx)]
     floor_diag = np.diag(s_oo).copy()
     mu_o, mu_c = mean[obs_idx], mean[ctl_idx]
-    out = np.zeros((alphas.size, len(stats[0]) if stats else 0))
+    out = np.zeros((len(stats), alphas.size, len(stats[0]) if stats else 0))
     eye_p = np.eye(p)
     unique, which = np.unique(floors, return_inverse=True)
-    for demo in stats:
+    for d, demo in enumerate(stats):
         for f, st in enumerate(demo):
             m = np.kron(eye_p, st.lt)                  # pseudo-readings z = M w_o (eq. 3.21)
             m_s_m = m @ s_oo @ m.T
@@ -231,7 +244,7 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
             w_c = (mu_c + sol @ gain_t.T).reshape(alphas.size, q, n_basis)
             sq = (np.einsum("jqa,ab,jqb->j", w_c, st.g_r, w_c)
                   - 2.0 * np.einsum("jqa,qa->j", w_c, st.b_r) + st.yy)
-            out[:, f] += sq / st.count
+            out[d, :, f] = sq / st.count
     return out
 
 
@@ -240,21 +253,24 @@ def cross_validated_regularisation(trajectories: Sequence[np.ndarray], weights: 
                                    residual_noise: float, *,
                                    floors: Sequence[float] = FLOOR_GRID,
                                    noise_scales: Sequence[float] = NOISE_SCALE_GRID,
+                                   correlations: Sequence[float] = CORRELATION_GRID,
                                    groups: np.ndarray | None = None,
                                    rng: np.random.Generator | None = None
                                    ) -> RegularisationChoice:
     """Choose the covariance floor and the observation noise by held-out prediction error.
 
-    K-fold (at most 5, stratified by task) cross-validation over every pair of ``floors``
-    and ``noise_scales``: each held-out demonstration is observed up to 30, 50 and 80 % at
-    its true phases and its remaining controlled readings are predicted by exact
-    conditioning on the other folds' Gaussian with ``alpha = scale * residual_noise``
-    (:func:`prefix_prediction_errors`). Each candidate is scored by its worst log error
-    relative to the best candidate at each fraction (so no fraction is given up for
-    another, and the large errors of short prefixes do not decide alone); among the
-    candidates within :data:`TIE` (1 %) of the best score, the
-    least regularised (smallest floor, then smallest scale) wins, so regularisation the
-    held-out error cannot tell from less is not paid for in bias.
+    K-fold (at most 5, stratified by task) cross-validation: each held-out demonstration
+    is observed up to 30, 50 and 80 % at its true phases and its remaining controlled
+    readings are predicted by exact conditioning on the other folds' Gaussian with
+    ``alpha = scale * residual_noise`` and AR(1) noise of correlation ``rho``
+    (:func:`prefix_prediction_errors` on the whitened prefix). The search is by
+    coordinates: every pair of ``floors`` and ``noise_scales`` at ``correlations[0]``, then
+    every pair of the other ``correlations`` and ``noise_scales`` at the floor that won.
+    Each candidate is scored by its worst log error relative to the best candidate at each
+    fraction (so no fraction is given up for another, and the large errors of short
+    prefixes do not decide alone); among the candidates within :data:`TIE` (1 %) of the
+    best score the simplest (smallest correlation, then floor, then scale) wins, so
+    regularisation the held-out error cannot tell from less is not paid for in bias.
 
     Parameters
     ----------
@@ -271,11 +287,14 @@ def cross_validated_regularisation(trajectories: Sequence[np.ndarray], weights: 
         Candidate relative floors (one value: kept fixed).
     noise_scales : sequence of float
         Candidate multipliers of ``residual_noise`` (one value: kept fixed).
+    correlations : sequence of float
+        Candidate noise correlations in ``[0, 1)`` (one value: kept fixed).
     groups : ndarray of int, shape (n_demos,), optional
         Task labels: each task is centred on its own mean and gets its own covariance, so
         the choice is made for the within-task covariances of a mixture. Tasks of fewer
         than 6 demonstrations are not scored; with none left the choice is
-        :data:`FALLBACK_FLOOR` and a scale of 1 (or the single candidates given).
+        :data:`FALLBACK_FLOOR`, a scale of 1 and white noise (or the single candidates
+        given).
     rng : Generator, optional
         Shuffles the fold assignment (default: a fixed order).
 
@@ -287,26 +306,29 @@ def cross_validated_regularisation(trajectories: Sequence[np.ndarray], weights: 
 
     with threadpool_limits(1):          # small matrices: BLAS threads only contend
         return _cross_validate(trajectories, weights, basis, obs_dofs, ctl_dofs,
-                               residual_noise, floors, noise_scales, groups, rng)
+                               residual_noise, floors, noise_scales, correlations, groups,
+                               rng)
 
 
 def _cross_validate(trajectories: Sequence[np.ndarray], weights: np.ndarray, basis: Any,
                     obs_dofs: np.ndarray, ctl_dofs: np.ndarray, residual_noise: float,
                     floors: Sequence[float], noise_scales: Sequence[float],
-                    groups: np.ndarray | None, rng: np.random.Generator | None
-                    ) -> RegularisationChoice:
+                    correlations: Sequence[float], groups: np.ndarray | None,
+                    rng: np.random.Generator | None) -> RegularisationChoice:
     n_basis = basis.n_basis
-    grid_f, grid_s = (a.ravel() for a in np.meshgrid(np.asarray(floors, dtype=float),
-                                                     np.asarray(noise_scales, dtype=float),
-                                                     indexing="ij"))
+    floors = np.asarray(floors, dtype=float)
+    scales = np.asarray(noise_scales, dtype=float)
+    rhos = np.asarray(correlations, dtype=float)
     n = weights.shape[0]
     groups = np.zeros(n, dtype=int) if groups is None else np.asarray(groups)
     labels = [lab for lab in np.unique(groups) if np.sum(groups == lab) >= _MIN_TASK]
-    errors = np.zeros((grid_f.size, len(FRACTIONS)))
-    if not labels or grid_f.size == 1:
-        floor = float(floors[0]) if len(floors) == 1 else FALLBACK_FLOOR
-        scale = float(noise_scales[0]) if len(noise_scales) == 1 else 1.0
-        return RegularisationChoice(floor, scale, grid_f, grid_s, np.full_like(errors, np.nan))
+    if not labels or floors.size * scales.size * rhos.size == 1:
+        floor = float(floors[0]) if floors.size == 1 else FALLBACK_FLOOR
+        scale = float(scales[0]) if scales.size == 1 else 1.0
+        rho = float(rhos[0]) if rhos.size == 1 else 0.0
+        nan = np.full((1, len(FRACTIONS)), np.nan)
+        return RegularisationChoice(floor, scale, rho, np.array([floor]), np.array([scale]),
+                                    np.array([rho]), nan)
     n_folds = min(_MAX_FOLDS, min(int(np.sum(groups == lab)) for lab in labels))
     order = np.arange(n) if rng is None else rng.permutation(n)
     folds = np.full(n, -1)
@@ -316,21 +338,43 @@ def _cross_validate(trajectories: Sequence[np.ndarray], weights: np.ndarray, bas
     obs_idx = (np.asarray(obs_dofs)[:, None] * n_basis + np.arange(n_basis)).ravel()
     ctl_idx = (np.asarray(ctl_dofs)[:, None] * n_basis + np.arange(n_basis)).ravel()
     per_fold = max(1, _MAX_SCORED // (n_folds * len(labels)))
-    n_scored = 0
-    for k in range(n_folds):
-        for lab in labels:
-            train = weights[(folds != k) & (groups == lab)]
-            test_idx = np.flatnonzero((folds == k) & (groups == lab))[:per_fold]
-            stats = [prefix_stats(trajectories[i], basis, obs_dofs, ctl_dofs)
-                     for i in test_idx]
-            n_scored += test_idx.size
-            errors += prefix_prediction_errors(
+    splits = [(weights[(folds != k) & (groups == lab)],
+               np.flatnonzero((folds == k) & (groups == lab))[:per_fold])
+              for k in range(n_folds) for lab in labels]
+
+    def held_out_errors(rho: float, grid_f: np.ndarray, grid_s: np.ndarray) -> np.ndarray:
+        per_demo = []
+        for train, test in splits:
+            stats = [prefix_stats(trajectories[i], basis, obs_dofs, ctl_dofs,
+                                  correlation=rho) for i in test]
+            per_demo.append(prefix_prediction_errors(
                 train.mean(axis=0), regularised_covariance(train, 0.0), stats, obs_idx,
-                ctl_idx, grid_s * residual_noise, grid_f)
-    errors /= n_scored
+                ctl_idx, grid_s * residual_noise, grid_f))
+        per_demo = np.concatenate(per_demo)
+        if _AGGREGATE == "mean":
+            return per_demo.mean(axis=0)
+        tiny = 1e-300 + 1e-12 * float(np.max(per_demo, initial=0.0))
+        return np.exp(np.mean(np.log(per_demo + tiny), axis=0))
+
+    grid_f, grid_s = (a.ravel() for a in np.meshgrid(floors, scales, indexing="ij"))
+    grid_r = np.full(grid_f.size, rhos[0])
+    errors = held_out_errors(float(rhos[0]), grid_f, grid_s)
+    if rhos.size > 1:
+        floor = grid_f[_best(errors, grid_r, grid_f, grid_s)]
+        more_f, more_s = np.full(scales.size, floor), scales
+        for rho in rhos[1:]:
+            grid_f, grid_s = np.r_[grid_f, more_f], np.r_[grid_s, more_s]
+            grid_r = np.r_[grid_r, np.full(scales.size, rho)]
+            errors = np.vstack([errors, held_out_errors(float(rho), more_f, more_s)])
+    best = _best(errors, grid_r, grid_f, grid_s)
+    return RegularisationChoice(float(grid_f[best]), float(grid_s[best]), float(grid_r[best]),
+                                grid_f, grid_s, grid_r, errors)
+
+
+def _best(errors: np.ndarray, *simplest_first: np.ndarray) -> int:
+    """Index of the least worst relative log error; ties (:data:`TIE`) to the simplest."""
     tiny = 1e-300 + 1e-12 * float(np.max(errors, initial=0.0))
     score = np.max(np.log((errors + tiny) / (errors.min(axis=0) + tiny)), axis=1)
     tied = np.flatnonzero(score <= score.min() + np.log1p(TIE))
-    best = tied[np.lexsort((grid_s[tied], grid_f[tied]))[0]]
-    return RegularisationChoice(float(grid_f[best]), float(grid_s[best]), grid_f, grid_s,
-                                errors)
+    keys = tuple(key[tied] for key in reversed(simplest_first))
+    return int(tied[np.lexsort(keys)[0]])

@@ -18,10 +18,16 @@ def few():
 
 @pytest.fixture(scope="module")
 def pair(few):
+    """White noise at the weight fit's residual (1e-4): an over-confident band to calibrate.
+
+    (The defaults choose AR(1) noise and a larger alpha, whose plain band already holds
+    0.95 / 0.96 / 0.97 here.)
+    """
     train, _ = few
-    plain = mixip.InteractionPrimitives("leader", n_basis=12, random_state=0).fit(train)
-    calibrated = mixip.InteractionPrimitives("leader", n_basis=12, calibration="cv",
-                                             random_state=0).fit(train)
+    options = {"n_basis": 12, "random_state": 0, "noise_correlation": 0.0,
+               "observation_noise": 1e-4}
+    plain = mixip.InteractionPrimitives("leader", **options).fit(train)
+    calibrated = mixip.InteractionPrimitives("leader", calibration="cv", **options).fit(train)
     return plain, calibrated
 
 
@@ -44,8 +50,8 @@ def test_calibration_brings_the_band_to_about_95_percent(pair, few):
     plain, calibrated = pair
     before = score_held_out(plain, few[1])
     after = score_held_out(calibrated, few[1])
-    # the plain band's coverage depends on the floor chosen for the mean; calibrated on 15
-    # demonstrations, scored on the rest of each held-out one: measured 0.95 / 0.93 / 0.90
+    # plain: measured 0.84 / 0.86 / 0.89; calibrated on 15 demonstrations, scored on the
+    # rest of each held-out one: 0.95 / 0.95 / 0.90
     assert any(abs(s.coverage - 0.95) > 0.03 for s in before), before
     assert all(0.88 <= s.coverage <= 0.98 for s in after), after
     for b, a in zip(before, after, strict=True):

@@ -60,8 +60,10 @@ def test_predict_equals_dense_conditioning_of_all_weights(fitted, handover):
     phis = fitted.basis_(ph[:n_obs])
     h = np.vstack([np.hstack([np.kron(np.eye(6), phi[None]), np.zeros((6, 6 * n))])
                    for phi in phis])
-    alpha = fitted.observation_noise_
-    s = h @ sigma @ h.T + alpha * np.eye(h.shape[0])
+    alpha, rho = fitted.observation_noise_, fitted.noise_correlation_
+    lag = np.abs(np.subtract.outer(np.arange(n_obs), np.arange(n_obs)))
+    # the readings' AR(1) noise, time-major rows: alpha rho^|i - j| per DOF
+    s = h @ sigma @ h.T + alpha * np.kron(rho ** lag, np.eye(6))
     k = np.linalg.solve(s, h @ sigma).T
     post_mu = mu + k @ (traj[:n_obs, :6].ravel() - h @ mu)
     post_cov = sigma - k @ h @ sigma

@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 import mixip
 from mixip.family import benchmark_family
 from mixip.fitting import fit_weights
+from mixip.noise import CORRELATION_GRID
 from mixip.plugins.bases import GaussianBasis
 from mixip.plugins.mixtures import GaussianWeights
 from mixip.regularisation import (
@@ -41,16 +42,22 @@ def _problem(n_demos=12, seed=0):
     return train, basis, wfit, np.arange(6), np.arange(6, 12)
 
 
-def test_prefix_errors_equal_dense_conditioning_on_the_readings():
-    """The pseudo-readings of the prefix give exactly the error of conditioning on it."""
+@pytest.mark.parametrize("rho", [0.0, 0.9])
+def test_prefix_errors_equal_dense_conditioning_on_the_readings(rho):
+    """The pseudo-readings of the prefix give exactly the error of conditioning on it.
+
+    With AR(1) noise the dense reference conditions on the raw readings with the noise
+    covariance ``alpha rho^|i - j|`` per DOF.
+    """
     train, basis, wfit, obs_dofs, ctl_dofs = _problem()
     w, n_b = wfit.weights, basis.n_basis
     obs = np.arange(6 * n_b)
     ctl = np.arange(6 * n_b, 12 * n_b)
     mean, cov = w[2:].mean(0), regularised_covariance(w[2:], 0.0)
     alphas, floors = np.array([1e-3, 4e-3]), np.array([0.0, 0.01])
-    stats = [prefix_stats(train[i], basis, obs_dofs, ctl_dofs) for i in range(2)]
-    got = prefix_prediction_errors(mean, cov, stats, obs, ctl, alphas, floors)
+    stats = [prefix_stats(train[i], basis, obs_dofs, ctl_dofs, correlation=rho)
+             for i in range(2)]
+    got = prefix_prediction_errors(mean, cov, stats, obs, ctl, alphas, floors).sum(axis=0)
     expected = np.zeros_like(got)
     for j in range(2):
         c = cov.copy()
@@ -62,7 +69,9 @@ def test_prefix_errors_equal_dense_conditioning_on_the_readings():
                 n_obs = int(round(frac * len(traj)))
                 h = np.kron(np.eye(6), phi[:n_obs])           # rows DOF-major, eq. 3.21
                 z = traj[:n_obs, :6].T.ravel()
-                s = h @ c[np.ix_(obs, obs)] @ h.T + alphas[j] * np.eye(h.shape[0])
+                lag = np.abs(np.subtract.outer(np.arange(n_obs), np.arange(n_obs)))
+                noise = alphas[j] * np.kron(np.eye(6), rho ** lag)
+                s = h @ c[np.ix_(obs, obs)] @ h.T + noise
                 w_c = mean[ctl] + c[np.ix_(ctl, obs)] @ h.T @ np.linalg.solve(
                     s, z - h @ mean[obs])
                 pred = phi[n_obs:] @ w_c.reshape(6, n_b).T
@@ -75,23 +84,31 @@ def test_cross_validation_is_on_the_grid_and_deterministic():
     a = cross_validated_regularisation(list(train), wfit.weights, basis, obs, ctl, 1e-4)
     b = cross_validated_regularisation(list(train), wfit.weights, basis, obs, ctl, 1e-4)
     assert a.floor in FLOOR_GRID and a.noise_scale in NOISE_SCALE_GRID
-    assert (a.floor, a.noise_scale) == (b.floor, b.noise_scale)
-    n = len(FLOOR_GRID) * len(NOISE_SCALE_GRID)
+    assert a.correlation in CORRELATION_GRID
+    assert (a.floor, a.noise_scale, a.correlation) == (b.floor, b.noise_scale, b.correlation)
+    # every floor and scale with white noise, then every correlation and scale at the floor
+    n = (len(FLOOR_GRID) + len(CORRELATION_GRID) - 1) * len(NOISE_SCALE_GRID)
     assert a.errors.shape == (n, len(FRACTIONS)) and a.floors.shape == (n,)
+    white = a.correlations == 0.0
+    assert white.sum() == len(FLOOR_GRID) * len(NOISE_SCALE_GRID)
+    white_score = np.max(np.log(a.errors[white] / a.errors[white].min(axis=0)), axis=1)
+    white_best = a.floors[white][white_score <= white_score.min() + np.log(1.01)].min()
+    assert set(a.floors[~white]) == {white_best}
     np.testing.assert_array_equal(a.errors, b.errors)
     assert np.all(np.isfinite(a.errors)) and np.all(a.errors > 0)
     score = np.max(np.log(a.errors / a.errors.min(axis=0)), axis=1)
-    chosen = np.flatnonzero((a.floors == a.floor) & (a.noise_scales == a.noise_scale))[0]
+    chosen = np.flatnonzero((a.floors == a.floor) & (a.noise_scales == a.noise_scale)
+                            & (a.correlations == a.correlation))[0]
     assert score[chosen] <= score.min() + np.log(1.01)
     tied = score <= score.min() + np.log(1.01)
-    assert a.floor == a.floors[tied].min()            # the least regularised of the tied
+    assert a.correlation == a.correlations[tied].min()   # the simplest of the tied
 
 
 def test_tasks_too_small_to_cross_validate_get_the_fallback():
     train, basis, wfit, obs, ctl = _problem(n_demos=10)
     choice = cross_validated_regularisation(list(train), wfit.weights, basis, obs, ctl, 1e-4,
                                             groups=np.array([0] * 5 + [1] * 5))
-    assert (choice.floor, choice.noise_scale) == (FALLBACK_FLOOR, 1.0)
+    assert (choice.floor, choice.noise_scale, choice.correlation) == (FALLBACK_FLOOR, 1.0, 0.0)
     assert np.all(np.isnan(choice.errors))
 
 
@@ -103,9 +120,11 @@ def test_model_records_the_choice_and_uses_it():
     assert model.observation_noise_ == pytest.approx(model.noise_scale_ * residual, rel=1e-12)
     fixed = mixip.InteractionPrimitives(observed="leader", n_basis=8, mixture_params={
         "covariance_floor": model.covariance_floor_},
-        observation_noise=model.observation_noise_).fit(member.train)
+        observation_noise=model.observation_noise_,
+        noise_correlation=model.noise_correlation_).fit(member.train)
     np.testing.assert_array_equal(model.mixture_.covariances, fixed.mixture_.covariances)
     assert fixed.observation_noise_ == model.observation_noise_
+    assert fixed.noise_correlation_ == model.noise_correlation_
     assert fixed.noise_scale_ == 1.0 and np.all(np.isnan(fixed.regularisation_.errors))
 
 
@@ -117,6 +136,7 @@ def test_saved_model_keeps_the_chosen_floor(tmp_path):
     np.testing.assert_array_equal(loaded.mixture_.covariances, model.mixture_.covariances)
     assert loaded.backends_["mixture"][1].covariance_floor == model.covariance_floor_
     assert loaded.observation_noise_ == model.observation_noise_
+    assert loaded.noise_correlation_ == model.noise_correlation_
     assert loaded.covariance_floor_ == model.covariance_floor_
     assert loaded.noise_scale_ == pytest.approx(model.noise_scale_, rel=1e-12)
     assert loaded.regularisation_ is None
@@ -191,5 +211,6 @@ def test_default_is_within_3_percent_of_unregularised_when_well_conditioned(seed
     default = mixip.InteractionPrimitives(observed="leader", n_basis=6).fit(train)
     # the same observation noise: what is compared is the covariance's regularisation
     plain = mixip.InteractionPrimitives(observed="leader", n_basis=6, mixture_params={
-        "covariance_floor": 0.0}, observation_noise=default.observation_noise_).fit(train)
+        "covariance_floor": 0.0}, observation_noise=default.observation_noise_,
+        noise_correlation=default.noise_correlation_).fit(train)
     assert np.all(_rmse(default, trajs[120:]) <= 1.03 * _rmse(plain, trajs[120:]))

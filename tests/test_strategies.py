@@ -78,7 +78,9 @@ def test_chained_prediction_equals_closed_form(brigade, chain):
     z = rows.T.ravel()
     alpha = chain.observation_noise_
     h01 = np.hstack([h, np.zeros((h.shape[0], m))])
-    gain = cov01 @ h01.T @ np.linalg.inv(h01 @ cov01 @ h01.T + alpha * np.eye(z.size))
+    lag = np.abs(np.subtract.outer(np.arange(50), np.arange(50)))
+    noise = alpha * np.kron(np.eye(2), chain.noise_correlation_ ** lag)  # AR(1), DOF-major
+    gain = cov01 @ h01.T @ np.linalg.inv(h01 @ cov01 @ h01.T + noise)
     post_mu = mu01 + gain @ (z - h01 @ mu01)
     post_cov = cov01 - gain @ h01 @ cov01
     m1, v1 = post_mu[m:], post_cov[m:, m:]
