@@ -5,8 +5,9 @@ A reading is ``z_t = H_t w_o + e_t`` (eq. 3.20-3.22). The thesis takes ``e_t`` w
 Gaussian model by is mostly not sensor noise but runs: a time warp, a shape the basis
 cannot follow, a posture offset, which persist over many readings. Counting such readings
 as independent makes the posterior more certain with every reading than the data allow, and
-the longer the prefix the worse: on the benchmark family the best white ``alpha`` grows from
-about 2 to 32 times the fit residual between 30 and 80 % observed.
+the longer the prefix the worse: on seven of the ten members of the benchmark family
+(:mod:`mixip.family`, phase known) the white ``alpha`` that predicts best after 80 % of a
+demonstration is 4 to 128 times the one that predicts best after 30 %.
 
 mixip models the noise of each DOF as a stationary first-order autoregression over the
 readings,

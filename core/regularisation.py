@@ -6,13 +6,16 @@ covariance ``S`` (eq. 3.7) is singular. mixip regularises it with a relative dia
 .. math::  \Sigma(\lambda) = S + \lambda \operatorname{diag}(S) + \epsilon I,
 
 (:func:`regularised_covariance`), and conditions with the observation noise
-``alpha = c r`` (eq. 3.22), ``r`` the weight fit's mean squared residual. By default
-(``covariance_floor="cv"``, ``observation_noise=None``) ``lambda`` and ``c`` are chosen
-from :data:`FLOOR_GRID` x :data:`NOISE_SCALE_GRID` by K-fold cross-validation of the job
-the model is for: every held-out demonstration is observed up to 30, 50 and 80 % of its
-length at its true phases, the controlled agents' remaining readings are predicted by exact
+``alpha = c r`` (eq. 3.22), ``r`` the weight fit's mean squared residual, correlated from
+one reading to the next by ``rho`` (:mod:`mixip.noise`). By default
+(``covariance_floor="cv"``, ``observation_noise=None``, ``noise_correlation=None``)
+``lambda``, ``c`` and ``rho`` are chosen from :data:`FLOOR_GRID`, :data:`NOISE_SCALE_GRID`
+and :data:`~mixip.noise.CORRELATION_GRID` by K-fold cross-validation of the job the model
+is for: every held-out demonstration is observed up to 30, 50 and 80 % of its length at
+its true phases, the controlled agents' remaining readings are predicted by exact
 conditioning (eq. 3.23-3.26) on the other folds' Gaussian, and the candidate whose worst
-error relative to the best at each fraction is least wins. The band is a separate job
+error (geometric mean over the demonstrations) relative to the best at each fraction is
+least wins. The band is a separate job
 (``calibration="cv"``); choosing ``lambda`` by held-out *likelihood* instead picks larger
 floors that cost accuracy of the mean (see ``docs/theory.md``).
 
@@ -58,7 +61,6 @@ _MAX_FOLDS = 5
 #: rests on 4 or fewer demonstrations and the held-out error cannot tell candidates apart.
 _MIN_TASK = 6
 _MAX_SCORED = 40  # held-out demonstrations scored in all, at most (large sets)
-_AGGREGATE = "geometric"
 
 
 def check_floor(value: Any, name: str = "covariance_floor") -> str | float:
@@ -151,8 +153,9 @@ class RegularisationChoice:
     floors, noise_scales, correlations : ndarray, shape (n_candidates,)
         The candidates scored.
     errors : ndarray, shape (n_candidates, len(FRACTIONS))
-        Cross-validated mean squared error of the remaining controlled readings of each
-        candidate at each fraction (``nan`` when nothing was cross-validated).
+        Geometric mean over the held-out demonstrations of each one's mean squared error of
+        its remaining controlled readings, per candidate and fraction (``nan`` when
+        nothing was cross-validated).
     """
 
     floor: float
@@ -350,9 +353,8 @@ def _cross_validate(trajectories: Sequence[np.ndarray], weights: np.ndarray, bas
             per_demo.append(prefix_prediction_errors(
                 train.mean(axis=0), regularised_covariance(train, 0.0), stats, obs_idx,
                 ctl_idx, grid_s * residual_noise, grid_f))
+        # the geometric mean over demonstrations: one bad demonstration does not decide
         per_demo = np.concatenate(per_demo)
-        if _AGGREGATE == "mean":
-            return per_demo.mean(axis=0)
         tiny = 1e-300 + 1e-12 * float(np.max(per_demo, initial=0.0))
         return np.exp(np.mean(np.log(per_demo + tiny), axis=0))
 

@@ -299,7 +299,7 @@ class ParticlePhaseTracker:
         v0 = velocity.reference
         self._initial_phase = (0.0, estimator.initial_phase_std)
         self._initial_velocity = (v0, velocity.spread)
-        self._velocity_bounds = (estimator.min_speed * v0, estimator.max_speed * v0)
+        self._velocity_bounds = velocity.bounds(estimator.min_speed, estimator.max_speed)
         self.filter = PhaseParticleFilter(
             estimator.n_particles, rng=np.random.default_rng(estimator.seed),
             initial_phase=self._initial_phase, initial_velocity=self._initial_velocity,
@@ -406,11 +406,13 @@ class ParticlePhase:
     velocity_spread : float
         Std of the initial velocity relative to ``v0`` when it is not learned (>= 0).
     min_speed, max_speed : float
-        Velocities are clipped to ``[min_speed, max_speed] * mean velocity``
-        (``0 <= min_speed <= 1 <= max_speed``). The phase is normalised *time*
+        Velocities are clipped to ``[min_speed * slowest, max_speed * fastest]``, the
+        slowest and fastest demonstrated velocities (the mean velocity with
+        ``expected_length`` or without the demonstrations' lengths;
+        ``0 <= min_speed <= 1 <= max_speed``). The phase is normalised *time*
         (``t / (T - 1)``), not progress along the path, so it advances at a rate set by the
         movement's duration even while the agent holds still; the defaults allow movements
-        of half to twice ``expected_length``.
+        of half the shortest to twice the longest demonstration.
     initial_phase_std : float
         Std of the initial phase around 0 (>= 0).
     phase_noise, velocity_noise : float

@@ -110,7 +110,7 @@ def test_update_equals_dense_linearised_kalman_update(model, data):
 def test_exact_phase_reduces_to_block_conditioning(model, data):
     """With no phase or velocity uncertainty the weights update as condition_reading."""
     exact = {"initial_phase_std": 0.0, "velocity_spread": 0.0, "phase_noise": 0.0,
-             "velocity_noise": 0.0, "noise_scale": 1.0}
+             "velocity_noise": 0.0, "noise_scale": 1.0, "n_velocities": 1}
     tracker = _tracker(model, expected_length=101.0, **exact)
     rows = data.trajectories[41][:30, :6]
     posterior = model.observed_prior_
@@ -133,7 +133,7 @@ def test_given_phases_reduce_to_batch_conditioning(model, data):
     (With the velocity independent of the weights; with ``velocity_weights`` the velocity
     the phases imply also informs the weights.)
     """
-    tracker = _tracker(model, noise_scale=1.0, velocity_weights=False)
+    tracker = _tracker(model, noise_scale=1.0, velocity_weights=False, n_velocities=1)
     rows = data.trajectories[42][:50, :6]
     phases = np.linspace(0.0, 1.0, len(data.trajectories[42]))[:50]
     out = tracker.batch(rows, phases)
@@ -206,9 +206,9 @@ def test_mixture_responsibilities_follow_the_task():
         tracker = model.backends_["phase"][1].start(model)
         traj = tasks.trajectories[index]
         estimates = _run(tracker, traj[: len(traj) // 2, :6])
-        lw = tracker.filter.log_weights
+        lw = tracker.filter.log_weights                 # (K G): G velocity hypotheses each
         resp = np.exp(lw - lw.max())
-        resp /= resp.sum()
+        resp = resp.reshape(2, -1).sum(axis=1) / resp.sum()
         assert np.argmax(resp) == tasks.labels[index]
         assert resp.max() > 0.99
         assert estimates[-1].per_component.shape == (2,)
@@ -245,13 +245,14 @@ def test_ensemble_analysis_mean_is_the_kalman_update(model, data):
 
 @pytest.mark.parametrize("name", ["bip", "ensemble"])
 def test_phase_never_steps_outside_the_velocity_bounds(model, data, name):
-    """One reading moves the phase forward by [0.5, 2] v0, until it nears the end."""
+    """One reading moves the phase forward by half the slowest to twice the fastest
+    demonstrated velocity, until it nears the end."""
     tracker = _tracker(model, name)
-    v0 = np.mean(1.0 / (model.lengths_ - 1.0))         # the demonstrations' mean velocity
+    v = 1.0 / (model.lengths_ - 1.0)                   # the demonstrations' velocities
     phases = np.array([e.phase for e in _run(tracker, data.trajectories[48][:, :6])])
     steps = np.diff(phases)[phases[1:] < 0.9]          # members clamped at 1 slow the mean
-    assert steps.min() >= 0.5 * v0 - 1e-12
-    assert steps.max() <= 2.0 * v0 + 1e-12
+    assert steps.min() >= 0.5 * v.min() - 1e-12
+    assert steps.max() <= 2.0 * v.max() + 1e-12
 
 
 def test_ensemble_is_deterministic_given_a_seed(model, data):
@@ -418,7 +419,7 @@ def test_joint_initial_covariance_is_the_sample_covariance(model):
     """[[var v, c^T], [c, S]]: the demonstrations' moments, S the model's prior (floored)."""
     v = _velocities(model)
     w = model.weights_[:, model._obs_idx]
-    ekf = _tracker(model).filter
+    ekf = _tracker(model, n_velocities=1).filter
     joint = np.cov(np.column_stack([v, w]), rowvar=False)
     assert ekf.means[0, 1] == pytest.approx(v.mean(), rel=1e-12)
     assert ekf.covs[0, 1, 1] == pytest.approx(v.var(ddof=1), rel=1e-12)
@@ -427,7 +428,7 @@ def test_joint_initial_covariance_is_the_sample_covariance(model):
     np.testing.assert_array_equal(ekf.covs[0, 2:, 1], ekf.covs[0, 1, 2:])
     np.testing.assert_array_equal(ekf.covs[0, 2:, 2:], model.observed_prior_.covs[0])
     assert np.linalg.eigvalsh(ekf.covs[0, 1:, 1:]).min() > 0.0
-    independent = _tracker(model, velocity_weights=False).filter
+    independent = _tracker(model, velocity_weights=False, n_velocities=1).filter
     assert np.all(independent.covs[0, 1, 2:] == 0.0)
     assert independent.covs[0, 1, 1] == pytest.approx(v.var(ddof=1), rel=1e-12)
 

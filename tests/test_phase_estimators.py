@@ -277,7 +277,8 @@ def test_particle_velocity_prior_is_learned_from_the_demonstrations(data):
     assert tracker._initial_velocity == (pytest.approx(v.mean(), rel=1e-12),
                                          pytest.approx(v.std(ddof=1), rel=1e-12))
     low, high = tracker._velocity_bounds
-    assert (low, high) == (pytest.approx(0.5 * v.mean()), pytest.approx(2.0 * v.mean()))
+    # half the slowest to twice the fastest demonstrated velocity
+    assert (low, high) == (pytest.approx(0.5 * v.min()), pytest.approx(2.0 * v.max()))
     particles = tracker.filter.particles
     assert particles[:, 1].mean() == pytest.approx(v.mean(), rel=0.1)
 
