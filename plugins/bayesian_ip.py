@@ -917,9 +917,13 @@ class BayesianIP(_JointEstimator):
         hypothesis, 0.055 / 0.068 / 0.044 with 0.01 and 0.005 and five (the defaults;
         velocity bounds as before).
     noise_scale : float
-        The filter's observation noise variance is ``noise_scale * alpha`` (> 0), with
-        ``alpha`` the model's ``observation_noise_``. ``alpha`` is the residual of the
-        weight fit; the residual of a reading under the *prior* is not white (it is
+        The filter's observation noise variance is ``noise_scale * r`` (> 0), with ``r``
+        the residual of the weight fit (the model's ``observation_noise_`` over its
+        ``noise_scale_``: the filter does not follow the scale the model chose for
+        conditioning at a known phase; with it, ``16 alpha``, the RMSE on the benchmark
+        family was higher on six of the ten members, e.g. 2.5 / 2.0 / 1.3 times the
+        true-phase oracle at 30 / 50 / 80 % on narrow-speed against 1.7 / 1.7 / 1.2, and
+        equal on three). The residual of a reading under the *prior* is not white (it is
         correlated along the movement), so with ``alpha`` itself the filter grows
         over-confident in its weights within a few readings and then explains every new
         reading by the weights instead of the phase: the phase lags. On the synthetic
@@ -955,8 +959,10 @@ class BayesianIP(_JointEstimator):
         prior, v_means, v_stds, cross = velocity_hypotheses(model.observed_prior_, velocity,
                                                             self.n_velocities)
         options = self._filter_options(velocity)
+        # the weight fit's residual, whatever noise scale the model chose for conditioning
+        residual = model.observation_noise_ / getattr(model, "noise_scale_", 1.0)
         return JointPhaseTracker(model, lambda: JointEKF(
-            prior, model.basis_, model.observation_noise_ * self.noise_scale,
+            prior, model.basis_, residual * self.noise_scale,
             initial_velocity=(v_means, v_stds), velocity_cross=cross, **options),
             self.n_velocities, share_posterior=self.share_posterior)
 

@@ -33,8 +33,10 @@ def data():
 @pytest.fixture(scope="module")
 def model(data):
     # a floor of 0.05 keeps every sample covariance of the filters' joint prior positive
-    # definite (no conditional-variance correction), so the exact moments can be checked
+    # definite (no conditional-variance correction), so the exact moments can be checked;
+    # a given observation noise is the filters' residual r too (noise_scale_ = 1)
     return mixip.InteractionPrimitives(observed="leader", n_basis=10, phase="bip",
+                                       observation_noise=1e-4,
                                        mixture_params={"covariance_floor": 0.05}).fit(
         data.demonstrations(range(40)))
 
@@ -246,8 +248,9 @@ def test_ensemble_analysis_mean_is_the_kalman_update(model, data):
 @pytest.mark.parametrize("name", ["bip", "ensemble"])
 def test_phase_never_steps_outside_the_velocity_bounds(model, data, name):
     """One reading moves the phase forward by half the slowest to twice the fastest
-    demonstrated velocity, until it nears the end."""
-    tracker = _tracker(model, name)
+    demonstrated velocity, until it nears the end (one hypothesis: the weighted mean of
+    several can move slower than each of them while their weights shift)."""
+    tracker = _tracker(model, name, **({"n_velocities": 1} if name == "bip" else {}))
     v = 1.0 / (model.lengths_ - 1.0)                   # the demonstrations' velocities
     phases = np.array([e.phase for e in _run(tracker, data.trajectories[48][:, :6])])
     steps = np.diff(phases)[phases[1:] < 0.9]          # members clamped at 1 slow the mean
