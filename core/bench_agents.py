@@ -168,7 +168,8 @@ def benchmark_rows(repeats: int, quick: bool, say: Callable[[str], None]) -> lis
     repeats : int
         Timing repeats (medians reported).
     quick : bool
-        3 and 5 agents only, five held-out demonstrations, no particle-filter runs.
+        3 and 5 agents only, five held-out demonstrations, the fit timed once, no
+        particle-filter runs.
     say : callable
         Called with a line of text before each group of cases.
 
@@ -189,8 +190,9 @@ def benchmark_rows(repeats: int, quick: bool, say: Callable[[str], None]) -> lis
         for strategy in STRATEGIES:
             label = f"{n_agents} agents, {strategy}"
             model = _fit(strategy, train)
-            fit_s = median_time(lambda s=strategy, d=train: _fit(s, d),
-                                repeats=max(3, repeats // 2), min_time=0.2)
+            fit_s = median_time(lambda s=strategy, d=train: _fit(s, d),   # one fit if quick
+                                repeats=1 if quick else max(3, repeats // 2),
+                                min_time=0.0 if quick else 0.2)
             rows.append(BenchRow(f"{label}: fit 40 demonstrations", fit_s * 1e3, "ms"))
             rows.append(BenchRow(f"  {label}: peak memory of the fit",
                                  _fit_peak_mb(strategy, train), "MB"))

@@ -1,8 +1,9 @@
 """Benchmarks of the phase estimators in the online session.
 
 Estimators: ``known`` (the oracle: the true phase is passed with every reading),
-``particle``, ``dtw``, ``bip``, ``bip`` with a Gaussian sum of five velocity hypotheses
-(``n_velocities=5``) and ``ensemble``, each with its default parameters: the filters'
+``particle``, ``dtw``, ``bip`` (a Gaussian sum of five velocity hypotheses), ``bip`` with
+one hypothesis (``n_velocities=1``) and ``ensemble``, each with its default parameters
+otherwise: the filters'
 velocity prior is learned from the training demonstrations' lengths. Each held-out
 movement of the observed
 agent is streamed through ``session.step`` reading by reading; after 30 %, 50 % and 80 %
@@ -44,7 +45,7 @@ FRACTIONS = (0.3, 0.5, 0.8)
 #: label -> (registered phase estimator, its parameters)
 ESTIMATORS: dict[str, tuple[str, dict[str, Any] | None]] = {
     "known": ("known", None), "particle": ("particle", None), "dtw": ("dtw", None),
-    "bip": ("bip", None), "bip-gs5": ("bip", {"n_velocities": 5}),
+    "bip": ("bip", None), "bip-g1": ("bip", {"n_velocities": 1}),
     "ensemble": ("ensemble", None)}
 _LOST = 0.2
 _OBSERVED = slice(0, 6)
@@ -146,9 +147,10 @@ def _synthetic_rows(quick: bool, say: Callable[[str], None]
     held_out = [data.trajectories[i] for i in (range(40, 45) if quick else range(40, 90))]
     models: dict[str, InteractionPrimitives] = {}
 
+    fitted = InteractionPrimitives(observed="leader", n_basis=15, random_state=0).fit(train)
+
     def fit(name: str, params: dict[str, Any] | None) -> InteractionPrimitives:
-        model = InteractionPrimitives(observed="leader", n_basis=15, phase=name,
-                                      phase_params=params, random_state=0).fit(train)
+        model = fitted.with_phase(name, params)
         if params is None:
             models[name] = model
         return model
@@ -167,9 +169,10 @@ def _recorded_rows(quick: bool, say: Callable[[str], None]) -> list[BenchRow]:
     train = demos.subset(range(150))
     held_out = [demos[i] for i in (range(150, 160) if quick else range(150, 200))]
 
+    fitted = InteractionPrimitives(observed="UR5l", n_basis=15, random_state=0).fit(train)
+
     def fit(name: str, params: dict[str, Any] | None) -> InteractionPrimitives:
-        return InteractionPrimitives(observed="UR5l", n_basis=15, phase=name,
-                                     phase_params=params, random_state=0).fit(train)
+        return fitted.with_phase(name, params)
 
     return _accuracy_rows("UR5", fit, held_out, say)
 
@@ -202,8 +205,8 @@ def _update_rows(models: dict[str, InteractionPrimitives], readings: np.ndarray,
 
     for n in (50, 200) if quick else (50, 200, 1000):
         rows.append(timed("particle", f"particle update, {n} particles", n_particles=n))
-    rows.append(timed("bip", "bip (EKF) update", "<= 100 us"))
-    rows.append(timed("bip", "bip update, 5 velocity hypotheses", n_velocities=5))
+    rows.append(timed("bip", "bip update, 5 velocity hypotheses (default)"))
+    rows.append(timed("bip", "bip (one EKF) update", "<= 100 us", n_velocities=1))
     for n in (50, 100) if quick else (50, 100, 200):
         rows.append(timed("ensemble", f"ensemble update, {n} members", n_members=n))
     return rows

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -505,6 +506,45 @@ class InteractionPrimitives:
         names = tuple(self.dof_names_[d] for d in self.controlled_dofs_)
         return Prediction(at_arr, mean, cov, phase, resp, comp_means, comp_covs, w_means,
                           w_covs, phis, self.observation_noise_, self.prediction, names)
+
+    def with_phase(self, phase: Any, phase_params: dict | None = None
+                   ) -> InteractionPrimitives:
+        """The fitted model with another phase estimator, without refitting.
+
+        The learned state (weights, distribution, regularisation, noise) is shared with
+        this model, not copied; only the phase estimator differs. Estimators read the model
+        when a session starts, so both models can run sessions side by side.
+
+        Parameters
+        ----------
+        phase : str or PhaseEstimator
+            As the constructor's ``phase``.
+        phase_params : dict, optional
+            Its keyword parameters (when given by name).
+
+        Returns
+        -------
+        InteractionPrimitives
+
+        Raises
+        ------
+        ValueError
+            If the model is calibrated (``calibration="cv"`` measured its band with its own
+            phase estimator: refit instead).
+        """
+        self._check_fitted("with_phase")
+        if self.calibration_ is not None:
+            raise ValueError("with_phase: this model's band was calibrated with its own phase "
+                             "estimator; fit a new model with phase=... instead")
+        other = copy.copy(self)
+        other.phase, other.phase_params = phase, phase_params
+        regs = default_registries()
+        if isinstance(phase, str):
+            backend = (phase, regs.phase.create(phase, **dict(phase_params or {})))
+        else:
+            backend = (_registered_name(regs.phase, phase), phase)
+        other.backends_ = {**self.backends_, "phase": backend}
+        return other
 
     def session(self, **options: Any) -> Session:
         """Start an online session (a :class:`~mixip.pipeline.Pipeline` of handlers).

@@ -84,9 +84,13 @@ def test_parse_agents():
 
 
 def test_bench_json_has_every_case_and_baselines(capsys):
-    code, out, _ = run(["bench", "--quick", "--json"], capsys)
+    """Every group but ``agents`` (its rows are checked in tests/test_bench_agents.py)."""
+    code, out, _ = run(["bench", "--quick", "--json", "--only", "core,family,mixtures,phase"],
+                       capsys)
     assert code == 0
     rows = {r["case"]: r for r in json.loads(out)}
+    assert any(c.startswith("few, cv floor (default)") for c in rows)
+    assert any(c.startswith("handover, phase=bip: RMSE at 50%") for c in rows)
     update = rows["sequential update, 12 DOF x 15 bases (180 weights)"]
     assert update["unit"] == "us" and update["baseline"] > 0 and update["ratio"] > 0
     assert any(c.startswith("batch conditioning") for c in rows)

@@ -184,3 +184,30 @@ def test_predict_errors_name_the_problem(fitted, rows, phases, message):
 def test_at_out_of_range(fitted):
     with pytest.raises(ValueError, match=r"at must lie in \[0, 1\]"):
         fitted.predict(np.zeros((1, 6)), phases=[0.0], at=[2.0])
+
+
+@pytest.mark.parametrize("phase", ["bip", "particle"])
+def test_with_phase_equals_fitting_with_that_estimator(handover, phase):
+    train = handover.subset(range(30))
+    fitted = mixip.InteractionPrimitives("leader", n_basis=8, random_state=3).fit(train)
+    swapped = fitted.with_phase(phase)
+    direct = mixip.InteractionPrimitives("leader", n_basis=8, phase=phase,
+                                         random_state=3).fit(train)
+    assert swapped.phase == phase and fitted.phase == "known"
+    assert swapped.weights_ is fitted.weights_            # shared, not refitted
+    traj = handover[35]
+    a, b = swapped.session(), direct.session()
+    for row in traj[:40, :6]:
+        out_a, out_b = a.step(row), b.step(row)
+        assert out_a.phase == out_b.phase
+    np.testing.assert_array_equal(a.predict().mean, b.predict().mean)
+    assert fitted.session().step(traj[0, :6], phase=0.0).phase == 0.0   # the original is kept
+
+
+def test_with_phase_refuses_a_calibrated_model(handover):
+    model = mixip.InteractionPrimitives("leader", n_basis=8, calibration="cv",
+                                        random_state=0).fit(handover.subset(range(20)))
+    with pytest.raises(ValueError, match="calibrated with its own phase estimator"):
+        model.with_phase("bip")
+    with pytest.raises(mixip.NotFittedError, match="before with_phase"):
+        mixip.InteractionPrimitives("leader").with_phase("bip")
