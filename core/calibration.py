@@ -10,8 +10,9 @@ For ``folds`` splits of the training demonstrations, a copy of the model (same s
 no calibration) is fitted on the other folds, and up to ``max_held_out`` held-out
 demonstrations are predicted after observing the fractions ``ANCHORS`` of the observed
 agent's movement, with the model's own phase estimator (the true phases when it is
-``"known"``), and scored on the readings still to come. For each anchor ``a`` and
-controlled DOF ``d``, the scale ``s[a, d] >= 0.1`` is the smallest factor of the
+``"known"``; an estimated phase streams the readings through a session, so the scales are
+those of the session's predictions), and scored on the readings still to come. For each
+anchor ``a`` and controlled DOF ``d``, the scale ``s[a, d] >= 0.1`` is the smallest factor of the
 posterior variance ``v`` for which the 95 % band of readings, ``mean -/+ 1.96 sqrt(s v +
 alpha)`` (:meth:`~mixip.Prediction.band`), holds 95 % of the held-out truth (found by bisection:
 the coverage grows with ``s``). Online, the scale at the last observed phase is
@@ -182,13 +183,21 @@ def _held_out_errors(model: InteractionPrimitives, traj: np.ndarray, phases: np.
     """Append the errors and posterior variances of one held-out demonstration."""
     obs, ctl = model.observed_dofs_, model.controlled_dofs_
     known = model.backends_["phase"][0] == "known"
+    # an estimated phase is streamed through a session, as online: a joint filter's own
+    # posterior (bip's) is what the session predicts from, not conditioning at its phases
+    session = None if known else model.session()
+    streamed = 0
     for a, fraction in enumerate(ANCHORS):
         n_obs = min(int(round(fraction * len(traj))), len(traj) - 1)
         # score what is still to come: the readings after the last observed one
         ahead = np.arange(n_obs, len(traj))
         ahead = ahead[::max(1, ahead.size // 50)]
-        rows = traj[:n_obs, obs]
-        pred = model.predict(rows, phases=phases[:n_obs] if known or n_obs == 0 else None,
-                             at=phases[ahead])
+        if session is None:
+            pred = model.predict(traj[:n_obs, obs], phases=phases[:n_obs], at=phases[ahead])
+        else:
+            for row in traj[streamed:n_obs, obs]:
+                session.step(row)
+            streamed = max(streamed, n_obs)
+            pred = session.predict(at=phases[ahead])
         errors[a].append(traj[ahead][:, ctl] - pred.mean)
         variances[a].append(pred.std(include_noise=False) ** 2)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import mixip
-from mixip.calibration import ANCHORS, Calibration, _coverage_scale
+from mixip.calibration import ANCHORS, Calibration, _coverage_scale, _held_out_errors
 from mixip.datasets import synthetic_handover
 from mixip.evaluation import score_held_out
 
@@ -111,3 +111,28 @@ def test_too_few_demonstrations_for_the_folds(few):
                                          r"demonstrations left\): task label"):
         mixip.InteractionPrimitives("leader", calibration="cv", random_state=0).fit(
             train.subset(range(4)), labels=labels)
+
+
+def test_an_estimated_phase_is_calibrated_on_the_session_predictions(few):
+    """With an estimated phase the folds' errors are those of a streamed session."""
+    train, test = few
+    model = mixip.InteractionPrimitives("leader", n_basis=8, phase="bip",
+                                        random_state=0).fit(train)
+    traj, ph = test[0], test.phases(0)
+    errors, variances = [[] for _ in ANCHORS], [[] for _ in ANCHORS]
+    _held_out_errors(model, traj, ph, errors, variances)
+    session = model.session()
+    streamed = 0
+    for a, fraction in enumerate(ANCHORS):
+        n_obs = min(int(round(fraction * len(traj))), len(traj) - 1)
+        for row in traj[streamed:n_obs, :6]:
+            session.step(row)
+        streamed = max(streamed, n_obs)
+        ahead = np.arange(n_obs, len(traj))
+        ahead = ahead[::max(1, ahead.size // 50)]
+        pred = session.predict(at=ph[ahead])
+        np.testing.assert_array_equal(errors[a][0], traj[ahead][:, 6:] - pred.mean)
+        np.testing.assert_array_equal(variances[a][0], pred.std(include_noise=False) ** 2)
+    # the session's own posterior (bip shares it), not conditioning at the estimated phases
+    batch = model.predict(traj[:n_obs, :6], at=ph[ahead])
+    assert not np.allclose(batch.mean, pred.mean)
