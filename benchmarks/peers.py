@@ -37,13 +37,15 @@ Rows (``--mixip-phase`` chooses mixip's phase estimators):
     reading (the observed DOFs with the fitted noise, the controlled ones with a variance
     of 1e6 and a zero innovation).
 ``dense known``
-    Plain numpy: mixip's Gaussian basis, ridge least-squares weights, sample covariance
-    plus a ``1e-6`` trace-scaled ridge, one dense Kalman update (``solve``) per reading.
+    Plain numpy: mixip's (normalised) Gaussian basis, ridge least-squares weights, sample
+    covariance plus a ``1e-6`` trace-scaled ridge, one dense Kalman update (``solve``) per
+    reading.
 
-Data sets: the members of :func:`mixip.family.benchmark_family` and the recorded UR5 reach
-(``ur5-reach``: ``coppelia_ur5_reach`` under ``--data``, 150 training and 50 held-out
-demonstrations, rest rows trimmed). Peers that cannot be imported and data that is absent
-are skipped with a printed reason.
+Data sets: the members of :func:`mixip.family.benchmark_family` and the recorded sets of
+:data:`RECORDED` under ``--data``: the UR5 reach (``ur5-reach``: ``coppelia_ur5_reach``, 150
+training demonstrations, rest rows trimmed) and the handwritten strokes
+(``handwritten-2d``: ``handwritten_2d``, x observed and y predicted, 80 training). Peers
+that cannot be imported and data that is absent are skipped with a printed reason.
 
 Run ``python benchmarks/peers.py --help`` for the options.
 """
@@ -80,6 +82,14 @@ DEFAULT_DATA = REPO.parent / "shared" / "data"
 DEFAULT_INTPRIM = REPO.parent / "shared" / "peers" / "intprim"
 UR5 = "ur5-reach"
 UR5_FOLDER = "coppelia_ur5_reach"
+#: recorded data sets: name -> (folder under --data, agents (name, DOFs), training
+#: demonstrations, rest-trimming tolerance or None, description)
+RECORDED: dict[str, tuple[str, tuple[tuple[str, int], ...], int, float | None, str]] = {
+    UR5: (UR5_FOLDER, (("UR5l", 6), ("UR5c", 6)), 150, 1e-4,
+          "recorded two-UR5 reach, rest trimmed (150 train)"),
+    "handwritten-2d": ("handwritten_2d", (("x", 1), ("y", 1)), 80, None,
+                       "recorded 2-D handwritten strokes, x observed, y predicted (80 train)"),
+}
 QUICK_SETS = ("narrow-speed", UR5)
 #: variance given to the DOFs a peer must not condition on (intprim's and ProMP's idiom)
 UNOBSERVED_VAR_INTPRIM = 1e4
@@ -128,13 +138,13 @@ class BenchSet:
 
 
 def all_set_names() -> list[str]:
-    """Names of every data set: the benchmark family's members, then ``ur5-reach``.
+    """Names of every data set: the benchmark family's members, then the recorded sets.
 
     Returns
     -------
     list of str
     """
-    return [*mixip.family.FAMILY, UR5]
+    return [*mixip.family.FAMILY, *RECORDED]
 
 
 def load_sets(names: Sequence[str], n_test: int, data_dir: Path | None = None,
@@ -144,11 +154,12 @@ def load_sets(names: Sequence[str], n_test: int, data_dir: Path | None = None,
     Parameters
     ----------
     names : sequence of str
-        Family member names and/or ``"ur5-reach"``.
+        Family member names and/or the names of :data:`RECORDED`.
     n_test : int
         Largest number of held-out demonstrations per set.
     data_dir : Path, optional
-        Folder holding ``coppelia_ur5_reach`` (default ``../shared/data`` beside the repo).
+        Folder holding the recorded sets' folders (default ``../shared/data`` beside the
+        repo).
     say : callable
         Receives the reason of each skipped set.
 
@@ -162,30 +173,32 @@ def load_sets(names: Sequence[str], n_test: int, data_dir: Path | None = None,
     unknown = [n for n in names if n not in known]
     if unknown:
         raise ValueError(f"unknown data sets {unknown}; choose from {known}")
-    family_names = [n for n in names if n != UR5]
+    family_names = [n for n in names if n not in RECORDED]
     members = {m.name: m for m in mixip.family.benchmark_family(family_names, n_test=n_test)
                } if family_names else {}
     sets, skipped = [], {}
     for name in names:
-        if name != UR5:
+        if name not in RECORDED:
             m = members[name]
             sets.append(BenchSet(m.name, m.description, m.train, list(m.test)[:n_test],
                                  "leader", 6))
             continue
-        folder = Path(data_dir if data_dir is not None else DEFAULT_DATA) / UR5_FOLDER
+        sub, agents, n_train, trim, description = RECORDED[name]
+        folder = Path(data_dir if data_dir is not None else DEFAULT_DATA) / sub
         if not folder.is_dir():
             skipped[name] = f"folder {folder} not found"
             say(f"skipping data set {name}: {skipped[name]}")
             continue
-        demos = mixip.load_demonstrations(folder, [mixip.Agent("UR5l", 6),
-                                                   mixip.Agent("UR5c", 6)], trim_rest=1e-4)
-        if len(demos) < 151:
-            skipped[name] = f"{folder} holds {len(demos)} demonstrations, expected 200"
+        demos = mixip.load_demonstrations(folder, [mixip.Agent(a, d) for a, d in agents],
+                                          trim_rest=trim)
+        if len(demos) <= n_train:
+            skipped[name] = (f"{folder} holds {len(demos)} demonstrations, expected more "
+                             f"than {n_train}")
             say(f"skipping data set {name}: {skipped[name]}")
             continue
-        test = [np.asarray(demos[i]) for i in range(150, min(len(demos), 150 + n_test))]
-        sets.append(BenchSet(name, "recorded two-UR5 reach, rest trimmed (150 train)",
-                             demos.subset(range(150)), test, "UR5l", 6))
+        test = [np.asarray(demos[i]) for i in range(n_train, min(len(demos), n_train + n_test))]
+        sets.append(BenchSet(name, description, demos.subset(range(n_train)), test,
+                             agents[0][0], agents[0][1]))
     return sets, skipped
 
 
@@ -258,9 +271,13 @@ def _stops(n_steps: int) -> list[int]:
 
 
 def _gaussian_basis(phases: np.ndarray, n_basis: int = N_BASIS) -> np.ndarray:
-    """The Gaussian basis of mixip, ``(n, N)``: centres linspace(0, 1, N), width (1/(N-1))^2."""
+    """The Gaussian basis of mixip, ``(n, N)``, rows divided by their sums.
+
+    Centres linspace(0, 1, N), width (1/(N-1))^2.
+    """
     centres = np.linspace(0.0, 1.0, n_basis)
-    return np.exp(-((phases[:, None] - centres[None, :]) ** 2) / (2.0 / (n_basis - 1) ** 2))
+    raw = np.exp(-((phases[:, None] - centres[None, :]) ** 2) / (2.0 / (n_basis - 1) ** 2))
+    return raw / raw.sum(axis=1, keepdims=True)
 
 
 def _block_variances(phi: np.ndarray, cov: np.ndarray, dofs: Sequence[int],
@@ -783,7 +800,7 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
         Smoke run: 3 held-out demonstrations, 2 sets, 2 validation demonstrations for
         intprim's noise choice.
     data_dir : Path or str, optional
-        Folder holding ``coppelia_ur5_reach``.
+        Folder holding the recorded sets' folders.
     mixip_phase : sequence of str
         mixip phase estimators to run (registered names).
     intprim_noise : sequence of float
@@ -948,7 +965,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA,
-                        help=f"folder holding {UR5_FOLDER} (default: {DEFAULT_DATA})")
+                        help="folder holding "
+                        f"{', '.join(r[0] for r in RECORDED.values())} "
+                        f"(default: {DEFAULT_DATA})")
     parser.add_argument("--sets", default=None,
                         help=f"comma list of data sets (default: all: {','.join(all_set_names())})")
     parser.add_argument("--n-test", type=int, default=20,

@@ -60,7 +60,10 @@ _MAX_FOLDS = 5
 #: Demonstrations a task needs to be cross-validated: with fewer, each fold's covariance
 #: rests on 4 or fewer demonstrations and the held-out error cannot tell candidates apart.
 _MIN_TASK = 6
-_MAX_SCORED = 40  # held-out demonstrations scored in all, at most (large sets)
+#: Held-out demonstrations scored in all: as many as keep the solves of size ``P N`` within
+#: the cost of 40 demonstrations of 6 DOFs x 15 bases (all 120 of 3 DOFs x 6 bases: with
+#: 40 of them the choice there followed the draw, a floor of 1e-3 that cost 27 % at 80 %).
+_SCORE_BUDGET = 40 * 90 ** 3
 
 
 def check_floor(value: Any, name: str = "covariance_floor") -> str | float:
@@ -340,7 +343,8 @@ def _cross_validate(trajectories: Sequence[np.ndarray], weights: np.ndarray, bas
         folds[members] = np.arange(members.size) % n_folds
     obs_idx = (np.asarray(obs_dofs)[:, None] * n_basis + np.arange(n_basis)).ravel()
     ctl_idx = (np.asarray(ctl_dofs)[:, None] * n_basis + np.arange(n_basis)).ravel()
-    per_fold = max(1, _MAX_SCORED // (n_folds * len(labels)))
+    max_scored = max(40, _SCORE_BUDGET // obs_idx.size ** 3)
+    per_fold = max(1, max_scored // (n_folds * len(labels)))
     splits = [(weights[(folds != k) & (groups == lab)],
                np.flatnonzero((folds == k) & (groups == lab))[:per_fold])
               for k in range(n_folds) for lab in labels]

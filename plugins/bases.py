@@ -69,11 +69,20 @@ class GaussianBasis(_Basis):
         The width ``h`` (a variance, in phase units squared). Default: the squared centre
         spacing, ``(1 / (N - 1))**2``, so neighbouring functions overlap at ``exp(-1/2)``.
     normalize : bool
-        Divide each row by its sum (a partition of unity), as ProMPs often do.
+        Divide each row by its sum (a partition of unity), as ProMPs often do; the default.
+        The raw functions of eq. 3.12 (``False``, the thesis's and intprim's) cannot
+        represent a constant: their sum ripples between the centres, so a joint held at
+        1.5 rad leaves a residual the weights cannot remove. Measured with 15 functions
+        (mean squared residual of the weight fit; median RMSE of the rest of 20 held-out
+        demonstrations after 30 / 50 / 80 % observed, phase known): on the recorded UR5
+        reaches 1.0e-4 raw and 2.7e-6 normalised, RMSE 0.042 / 0.034 / 0.023 and 0.044 /
+        0.034 / 0.019 rad; on the recorded handwritten strokes 2.3e-3 and 2.4e-4, RMSE
+        0.040 / 0.046 / 0.067 and 0.013 / 0.012 / 0.013; on the benchmark family the median
+        ratio to the better of intprim and ProMP went from 1.005 to 0.991.
     """
 
     def __init__(self, n_basis: int = 15, width: float | None = None,
-                 normalize: bool = False) -> None:
+                 normalize: bool = True) -> None:
         super().__init__(n_basis, width, normalize)
         self.centers = np.linspace(0.0, 1.0, self.n_basis)
         self.h = self.width if self.width is not None else (1.0 / (self.n_basis - 1)) ** 2
