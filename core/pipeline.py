@@ -551,7 +551,8 @@ class Session:
         posterior, ph = self.model._condition(observed_rows, phases)
         self.posterior = posterior
         if ph.size:
+            rows = np.atleast_2d(observed_rows)
             self.previous_reading = (self.model.basis_(ph[-1:])[0],
-                                     np.atleast_2d(np.asarray(observed_rows, dtype=float))[-1])
-            self.tracker.batch(np.atleast_2d(observed_rows), ph)
+                                     np.asarray(rows[-1], dtype=float))
+            self.tracker.batch(rows, ph)
             self.last_estimate = PhaseEstimate(float(ph[-1]), 0.0)

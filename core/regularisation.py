@@ -345,18 +345,20 @@ def _cross_validate(trajectories: Sequence[np.ndarray], weights: np.ndarray, bas
     ctl_idx = (np.asarray(ctl_dofs)[:, None] * n_basis + np.arange(n_basis)).ravel()
     max_scored = max(40, _SCORE_BUDGET // obs_idx.size ** 3)
     per_fold = max(1, max_scored // (n_folds * len(labels)))
-    splits = [(weights[(folds != k) & (groups == lab)],
-               np.flatnonzero((folds == k) & (groups == lab))[:per_fold])
-              for k in range(n_folds) for lab in labels]
+    splits = []            # (mean, covariance) of the training part, held-out indices
+    for k in range(n_folds):
+        for lab in labels:
+            train = weights[(folds != k) & (groups == lab)]
+            splits.append((train.mean(axis=0), regularised_covariance(train, 0.0),
+                           np.flatnonzero((folds == k) & (groups == lab))[:per_fold]))
 
     def held_out_errors(rho: float, grid_f: np.ndarray, grid_s: np.ndarray) -> np.ndarray:
         per_demo = []
-        for train, test in splits:
+        for mean, cov, test in splits:
             stats = [prefix_stats(trajectories[i], basis, obs_dofs, ctl_dofs,
                                   correlation=rho) for i in test]
             per_demo.append(prefix_prediction_errors(
-                train.mean(axis=0), regularised_covariance(train, 0.0), stats, obs_idx,
-                ctl_idx, grid_s * residual_noise, grid_f))
+                mean, cov, stats, obs_idx, ctl_idx, grid_s * residual_noise, grid_f))
         # the geometric mean over demonstrations: one bad demonstration does not decide
         per_demo = np.concatenate(per_demo)
         tiny = 1e-300 + 1e-12 * float(np.max(per_demo, initial=0.0))
