@@ -657,6 +657,7 @@ class DenseKnown(Method):
         for i in range(stops[-1]):
             t0 = clock()
             phi = np.exp(-((truth[i] - centres) ** 2) / width2)
+            phi /= phi.sum()                                           # as in fit
             h[self._h_index] = np.tile(phi, p)
             hs = h @ cov                                               # (P, M)
             gain = np.linalg.solve(hs @ h.T + noise_eye, hs).T         # (M, P)

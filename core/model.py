@@ -546,6 +546,23 @@ class InteractionPrimitives:
         other.backends_ = {**self.backends_, "phase": backend}
         return other
 
+    def observed_range(self) -> tuple[np.ndarray, np.ndarray]:
+        """Smallest and largest value of each observed DOF over the fitted demonstrations.
+
+        Evaluated on the demonstrations' fitted trajectories ``Phi W_n`` at 201 evenly
+        spaced phases (so a loaded model has it too).
+
+        Returns
+        -------
+        low, high : ndarray, shape (P,)
+        """
+        self._check_fitted("observed_range")
+        phi = self.basis_(np.linspace(0.0, 1.0, 201))                  # (T, N)
+        n_b = self.basis_.n_basis
+        w = self.weights_[:, self._obs_idx].reshape(len(self.weights_), -1, n_b)
+        traj = np.einsum("tn,kdn->ktd", phi, w)                         # (K, T, P)
+        return traj.min(axis=(0, 1)), traj.max(axis=(0, 1))
+
     def session(self, **options: Any) -> Session:
         """Start an online session (a :class:`~mixip.pipeline.Pipeline` of handlers).
 

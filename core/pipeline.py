@@ -26,7 +26,7 @@ import numpy as np
 
 from .interfaces import PhaseEstimate
 from .noise import whiten_step
-from .validation import check_int
+from .validation import check_int, check_positive_float
 
 if TYPE_CHECKING:
     from .model import InteractionPrimitives
@@ -161,9 +161,17 @@ class Pipeline:
         return names.index(name)
 
     def run(self, context: StepContext) -> StepContext:
-        """Run the handlers in order until one halts."""
+        """Run the handlers in order until one halts.
+
+        A handler that raises halts the chain with a reason naming it and the exception:
+        a control loop gets a reason to act on, never a traceback.
+        """
         for handler in self._handlers:
-            handler(context)
+            try:
+                handler(context)
+            except Exception as exc:
+                context.halt(f"the {_name(handler)!r} handler failed "
+                             f"({type(exc).__name__}: {exc})")
             if context.halted:
                 break
         return context
@@ -239,6 +247,17 @@ class ValidateReading(_Handler):
             ctx.halt(f"reading value {np.max(np.abs(z)):.3g} is implausibly large "
                      f"(limit {_MAX_READING:.0e})")
             return
+        if s.plausible is not None:
+            low, high = s.plausible
+            out = np.flatnonzero((z < low) | (z > high))
+            if out.size:
+                i = int(out[0])
+                name = s.model.dof_names_[s.model.observed_dofs_[i]]
+                ctx.halt(f"reading {i} ({name}) is {z[i]:.4g}, outside the plausible range "
+                         f"[{low[i]:.4g}, {high[i]:.4g}] (the demonstrations' range widened "
+                         f"by {s.plausibility:g} x their largest span; "
+                         f"Session(plausibility=None) turns this check off)")
+                return
         if ctx.t is not None:
             if isinstance(ctx.t, bool) or not isinstance(ctx.t, numbers.Real):
                 ctx.halt(f"timestamp t must be a number of seconds, got {ctx.t!r:.40}")
@@ -352,6 +371,12 @@ class Session:
         pair builds it with ``params``.
     lookahead : float
         Phase offset of the command ahead of the current phase (>= 0).
+    plausibility : float or None
+        Readings outside the observed demonstrations' range
+        (:meth:`InteractionPrimitives.observed_range`) widened on each side by
+        ``plausibility`` times the largest span of the observed DOFs halt the session
+        (default 1: a reading twice as far out as anything demonstrated is a sensor fault or
+        a unit error, not a new movement). ``None`` turns the check off.
     blas_threads : int or None
         Threads the BLAS library may use while :meth:`step` runs (default 1; ``None``
         leaves them alone). One reading's products are small: beside other busy
@@ -376,9 +401,18 @@ class Session:
     """
 
     def __init__(self, model: InteractionPrimitives, *, monitors: Iterable[Any] = (),
-                 lookahead: float = 0.0, blas_threads: int | None = 1) -> None:
+                 lookahead: float = 0.0, plausibility: float | None = 1.0,
+                 blas_threads: int | None = 1) -> None:
         if not (isinstance(lookahead, (int, float)) and 0 <= lookahead <= 1):
             raise ValueError(f"lookahead must be a phase offset in [0, 1], got {lookahead!r}")
+        self.plausibility = (None if plausibility is None
+                             else check_positive_float(plausibility, "plausibility",
+                                                       allow_zero=True))
+        self.plausible: tuple[np.ndarray, np.ndarray] | None = None
+        if self.plausibility is not None:
+            low, high = model.observed_range()
+            margin = self.plausibility * float(np.max(high - low, initial=0.0))
+            self.plausible = (low - margin, high + margin)
         if blas_threads is not None:
             check_int(blas_threads, "blas_threads", minimum=1)
         self.blas_threads = blas_threads

@@ -11,6 +11,7 @@ __all__ = [
     "as_finite_array",
     "check_int",
     "check_positive_float",
+    "check_phase",
     "as_generator",
 ]
 
@@ -68,6 +69,26 @@ def check_positive_float(value: Any, name: str, *, allow_zero: bool = False) -> 
         bound = ">= 0" if allow_zero else "> 0"
         raise ValueError(f"{name} must be a finite number {bound}, got {value!r}")
     return float(value)
+
+
+def check_phase(value: Any, name: str = "phase") -> float:
+    """Return ``value`` as a ``float`` if it is one real number in [0, 1], else raise.
+
+    A 0-d numpy array counts as a number; booleans, strings, sequences and arrays with
+    more than one value do not (a phase given as ``[0.3]`` is a mistake to report, not to
+    guess at).
+    """
+    if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf":
+        value = value.item()
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        shape = f" of shape {np.shape(value)}" if hasattr(value, "__len__") and \
+            not isinstance(value, str) else ""
+        raise ValueError(f"{name} must be one number in [0, 1], got "
+                         f"{type(value).__name__}{shape} {value!r:.40}")
+    value = float(value)
+    if not 0.0 <= value <= 1.0:          # also rejects NaN
+        raise ValueError(f"{name} must lie in [0, 1], got {value!r}")
+    return value
 
 
 def as_generator(rng: Any, *, allow_none: bool = True) -> np.random.Generator:

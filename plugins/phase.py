@@ -8,6 +8,7 @@ import numpy as np
 
 from mixip.hookspecs import hookimpl
 from mixip.interfaces import PhaseEstimate
+from mixip.validation import check_phase
 
 __all__ = ["KnownPhase", "KnownPhaseTracker"]
 
@@ -20,14 +21,11 @@ class KnownPhaseTracker:
 
     def update(self, reading: np.ndarray, *, phase: float | None = None,
                t: float | None = None, posterior: Any = None) -> PhaseEstimate:
-        """Return the given ``phase`` clamped to [0, 1], with its velocity per reading."""
+        """Return the given ``phase`` (one number in [0, 1]), with its velocity per reading."""
         if phase is None:
             raise ValueError("the 'known' phase estimator needs the phase of every reading: "
                              "call step(reading, phase=...) or choose phase='particle'")
-        value = float(phase)
-        if not np.isfinite(value):
-            raise ValueError(f"phase must be a finite number in [0, 1], got {phase!r}")
-        value = min(max(value, 0.0), 1.0)
+        value = check_phase(phase, "phase")
         velocity = float("nan") if self.last_phase is None else value - self.last_phase
         self.last_phase = value
         return PhaseEstimate(value, 0.0, velocity)

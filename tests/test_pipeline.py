@@ -51,6 +51,17 @@ def test_lookahead_commands_ahead(fitted, handover):
     (np.zeros(6), {"phase": 0.1, "t": "noon"}, "timestamp t must be a number of seconds"),
     (np.zeros(6), {}, "the 'known' phase estimator needs the phase of every reading"),
     (np.zeros(6), {"phase": 0.2, "t": float("inf")}, "timestamp t must be finite"),
+    (np.full(6, 1e12), {"phase": 0.1}, r"reading 0 \(leader\[0\]\) is 1e\+12, outside the "
+                                       r"plausible range \[-?[0-9.]+, -?[0-9.]+\]"),
+    (np.zeros(6), {"phase": np.array([0.3, 0.4])},
+     r"phase must be one number in \[0, 1\], got ndarray of shape \(2,\)"),
+    (np.zeros(6), {"phase": [0.3]}, r"phase must be one number in \[0, 1\], got list"),
+    (np.zeros(6), {"phase": "half"}, r"phase must be one number in \[0, 1\], got str 'half'"),
+    (np.zeros(6), {"phase": True}, r"phase must be one number in \[0, 1\], got bool"),
+    (np.zeros(6), {"phase": 2.0}, r"phase must lie in \[0, 1\], got 2.0"),
+    (np.zeros(6), {"phase": -1.0}, r"phase must lie in \[0, 1\], got -1.0"),
+    (np.zeros(6), {"phase": 1e9}, r"phase must lie in \[0, 1\], got 1000000000.0"),
+    (np.zeros(6), {"phase": float("nan")}, r"phase must lie in \[0, 1\], got nan"),
 ])
 def test_bad_readings_halt_with_a_reason_and_never_raise(fitted, handover, reading, kwargs,
                                                          reason):
@@ -68,6 +79,47 @@ def test_bad_readings_halt_with_a_reason_and_never_raise(fitted, handover, readi
     s.resume()
     resumed = s.step(rows[7], phase=phases[7], t=0.2)
     assert not resumed.halted and not np.array_equal(resumed.command, good.command)
+
+
+def test_a_phase_given_as_a_0d_array_is_a_number(fitted, handover):
+    rows, phases, _ = _stream(handover)
+    a, b = fitted.session(), fitted.session()
+    np.testing.assert_array_equal(a.step(rows[3], phase=np.float32(0.25)).command,
+                                  b.step(rows[3], phase=np.array(np.float32(0.25))).command)
+
+
+def test_plausible_range_is_the_demonstrations_range_widened(fitted, handover):
+    low, high = fitted.observed_range()
+    fitted_rows = np.concatenate([fitted.basis_(handover.phases(i))
+                                  @ fitted.weights_[i, fitted._obs_idx].reshape(6, -1).T
+                                  for i in range(40)])
+    # 201 phases against every sample: equal to well within the demonstrations' motion
+    np.testing.assert_allclose(low, fitted_rows.min(axis=0), atol=2e-3)
+    np.testing.assert_allclose(high, fitted_rows.max(axis=0), atol=2e-3)
+    span = float(np.max(high - low))
+    s = fitted.session(plausibility=0.5)
+    np.testing.assert_allclose(s.plausible[0], low - 0.5 * span)
+    np.testing.assert_allclose(s.plausible[1], high + 0.5 * span)
+    inside = (high + 0.49 * span)
+    assert not s.step(inside, phase=0.5).halted
+    out = s.step(high + 0.51 * span, phase=0.5)
+    assert out.halted and "plausibility=None" in out.reason
+    assert not fitted.session(plausibility=None).step(high + 3 * span, phase=0.5).halted
+    with pytest.raises(ValueError, match="plausibility must be a finite number >= 0"):
+        fitted.session(plausibility=-1)
+
+
+def test_a_handler_that_raises_halts_with_its_name(fitted, handover):
+    rows, phases, _ = _stream(handover)
+    s = fitted.session()
+
+    def broken(ctx):
+        raise TypeError("bad operand")
+
+    s.pipeline.insert(broken, after="phase")
+    out = s.step(rows[0], phase=phases[0])
+    assert out.halted
+    assert out.reason == "the 'broken' handler failed (TypeError: bad operand)"
 
 
 def test_time_going_backwards_halts(fitted, handover):

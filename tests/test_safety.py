@@ -30,7 +30,8 @@ def test_anomaly_factory_needs_data(fitted):
 
 def test_watchdog_stale_and_range(fitted, handover):
     row = handover[0][10, :6]
-    s = fitted.session(monitors=[Watchdog(timeout=0.5, low=-10, high=row.max() + 0.1)])
+    s = fitted.session(monitors=[Watchdog(timeout=0.5, low=-10, high=row.max() + 0.1)],
+                       plausibility=None)
     assert not s.step(row, phase=0.1, t=0.0).halted
     out = s.step(row, phase=0.1, t=0.8)
     assert out.halted and out.reason == ("watchdog: stale reading: 0.8 s since the last one "
@@ -118,7 +119,8 @@ def test_anomaly_in_session(tools, handover):
 
 BAD = st.one_of(
     st.just(None), st.text(max_size=5), st.floats(allow_nan=True, allow_infinity=True),
-    st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=8),
+    st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=8).filter(
+        lambda v: len(v) != 6),                     # six finite values may be a good reading
     st.lists(st.sampled_from([np.nan, np.inf, -np.inf]), min_size=6, max_size=6),
     st.lists(st.floats(1e200, 1e308), min_size=6, max_size=6),
 )
