@@ -34,8 +34,11 @@ Code written against the thesis's §4.4 runs unchanged on top of
   ``ip.predict_at_phase(phase, reading)`` (§4.4.4) -> :meth:`Session.assign_cluster`,
   :meth:`Session.predict_till_phase`, :meth:`Session.predict_at_phase`. ``phase`` is the
   phase of the *last* row; the rows get phases evenly spaced from 0 to it. ``phase=-1``
-  asks the phase estimator (``get_instance(..., phase_estimator=...)``; the default
-  ``"known"`` cannot, and says so).
+  estimates the phase, as in the thesis with the particle filter
+  (``get_instance(..., phase_estimator=...)`` chooses another registered estimator): those
+  calls run on ``ip.estimating_session``, a session of the same fitted model with that
+  estimator (:meth:`~mixip.InteractionPrimitives.with_phase`), the others on
+  ``ip.session``; each keeps its own stream of readings.
 - ``ip.learn_weights_for_tool(dir, prefix, indices, start_index, n)`` and
   ``ip.test_anomaly(position, mu, cov, threshold, phase)`` (§4.4.5) -> the registered
   ``"anomaly"`` safety monitor (:class:`mixip.plugins.safety.AnomalyMonitor`);
@@ -73,7 +76,7 @@ class InteractionPrimitivesFactory:
                      n_clusters: int, noise: float | None, disable_log: bool = False,
                      disable_plot: bool = False, basis_type: str = "Gaussian",
                      method: str | None = None, *,
-                     phase_estimator: str = "known") -> ThesisInteractionPrimitives:
+                     phase_estimator: str = "particle") -> ThesisInteractionPrimitives:
         """Return the interaction-primitives object for a two- or multi-agent setting.
 
         Parameters
@@ -95,7 +98,8 @@ class InteractionPrimitivesFactory:
             Multi-agent algorithm, only with ``"multi"``: one-to-all, or one-to-one chains
             (``"ono"`` is the thesis's other spelling of ``"oto"``).
         phase_estimator : str
-            Registered phase estimator used when a phase of ``-1`` is given.
+            Registered phase estimator used when a phase of ``-1`` is given (default
+            ``"particle"``, the thesis's).
         """
         if environment_type not in ("single", "multi"):
             raise ValueError(f"environment_type must be 'single' or 'multi', got "
@@ -137,7 +141,10 @@ class ThesisInteractionPrimitives:
     model : InteractionPrimitives
         The underlying model (after :meth:`fit`).
     session : Session
-        The online session used by the prediction methods.
+        The online session used by the prediction methods when the phase is given.
+    estimating_session : Session
+        The session used when ``phase=-1`` (the phase estimator's), started at the first
+        such call.
     weights : ndarray, shape (n_demos, n_weights)
         Weights of the demonstrations (after :meth:`fit`).
     pairs : list of (int, int)
@@ -163,7 +170,7 @@ class ThesisInteractionPrimitives:
     def _model(self, mixture: str, mixture_params: dict | None) -> InteractionPrimitives:
         return InteractionPrimitives(observed="agent0", basis=self.basis,
                                      n_basis=self.n_gaussians, mixture=mixture,
-                                     mixture_params=mixture_params, phase=self.phase_estimator,
+                                     mixture_params=mixture_params, phase="known",
                                      observation_noise=self.noise, strategy=self.strategy,
                                      random_state=0)
 
@@ -202,6 +209,18 @@ class ThesisInteractionPrimitives:
         self.model = model.fit(self.demos)
         self.weights = self.model.weights_
         self.session = self.model.session()
+        self._estimating: Any = None
+
+    @property
+    def estimating_session(self) -> Any:
+        """The session of the model with :attr:`phase_estimator`, for ``phase=-1``."""
+        self._check_fitted("estimating_session")
+        if self._estimating is None:
+            self._estimating = self.model.with_phase(self.phase_estimator).session()
+        return self._estimating
+
+    def _session(self, phase: float) -> Any:
+        return self.estimating_session if phase == -1 else self.session
 
     def _check_fitted(self, what: str) -> None:
         if not hasattr(self, "model"):
@@ -241,9 +260,9 @@ class ThesisInteractionPrimitives:
         if phase == -1:
             if self.phase_estimator == "known":
                 raise ValueError(
-                    "phase=-1 asks the phase estimator for the phase, but this model uses "
-                    "phase_estimator='known'; pass the phase of the last row, or "
-                    "get_instance(..., phase_estimator='particle')")
+                    "phase=-1 asks the phase estimator for the phase, but this object was "
+                    "built with phase_estimator='known'; pass the phase of the last row, or "
+                    "get_instance(..., phase_estimator='particle') (the default)")
             return None
         n = np.shape(test_data)[0]
         return np.full(1, float(phase)) if n == 1 else np.linspace(0.0, float(phase), n)
@@ -251,21 +270,21 @@ class ThesisInteractionPrimitives:
     def assign_cluster(self, test_data: Any, phase: float) -> int:
         """Condition on the rows ``(t, P)`` and return the most probable component."""
         self._check_fitted("assign_cluster")
-        return self.session.assign_cluster(test_data, self._phases(test_data, phase))
+        return self._session(phase).assign_cluster(test_data, self._phases(test_data, phase))
 
     def predict_till_phase(self, test_data: Any, phase: float,
                            number_of_samples: int) -> tuple[np.ndarray, float]:
         """Controlled trajectory ``(number_of_samples, Q)`` up to the current phase."""
         self._check_fitted("predict_till_phase")
-        return self.session.predict_till_phase(test_data, self._phases(test_data, phase),
-                                               number_of_samples)
+        return self._session(phase).predict_till_phase(
+            test_data, self._phases(test_data, phase), number_of_samples)
 
     def predict_at_phase(self, phase: float, reading: Any) -> np.ndarray:
         """One online step on ``reading`` ``(P,)``; the command ``(Q,)`` at ``phase``."""
         self._check_fitted("predict_at_phase")
         if phase == -1 and self.phase_estimator == "known":
             self._phases(np.zeros((1, 1)), phase)  # raises the message above
-        return self.session.predict_at_phase(None if phase == -1 else phase, reading)
+        return self._session(phase).predict_at_phase(None if phase == -1 else phase, reading)
 
     # --------------------------------------------------------- anomaly (§4.4.5)
     def learn_weights_for_tool(self, directory_prefix: str | Path, file_name_prefix: str,

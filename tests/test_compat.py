@@ -104,15 +104,38 @@ def test_documented_errors(data_dir):
     with pytest.raises(mixip.NotFittedError, match="call fit"):
         ip.assign_cluster(np.zeros((3, 6)), 0.1)
     ip.fit(folder, "jointAngles", 0, 10)
+    known = InteractionPrimitivesFactory.get_instance([6, 6], "single", 6, -1, None,
+                                                      phase_estimator="known")
+    known.fit(folder, "jointAngles", 0, 10)
     with pytest.raises(ValueError, match="phase=-1 asks the phase estimator.*'known'"):
-        ip.assign_cluster(np.zeros((3, 6)), -1)
+        known.assign_cluster(np.zeros((3, 6)), -1)
     with pytest.raises(ValueError, match="phase=-1 asks the phase estimator.*'known'"):
-        ip.predict_at_phase(-1, np.zeros(6))
+        known.predict_at_phase(-1, np.zeros(6))
     if "gmm" not in mixip.default_registries().mixture:
         with pytest.raises(ValueError, match="the mixture estimator 'gmm' .* is not installed"):
             ip.calculate_mixture_parameters(2, "gmm")
     with pytest.raises(ValueError, match="call learn_weights_for_tool"):
         ip.test_anomaly(np.zeros(3), np.zeros(18), np.eye(18), 0.999, 0.5)
+
+
+def test_phase_minus_one_estimates_the_phase_with_the_particle_filter(data_dir):
+    """The thesis's ``phase=-1`` runs as written: the particle filter estimates the phase."""
+    folder, data = data_dir
+    ip = InteractionPrimitivesFactory.get_instance([6, 6], "single", 8, -1, None)
+    ip.fit(folder, "jointAngles", 0, 20)
+    assert ip.model.phase == "known" and ip.phase_estimator == "particle"
+    reference = ip.model.with_phase("particle").session()
+    demo = np.loadtxt(folder / "jointAngles25.txt")
+    for row in demo[: len(demo) // 2, :6]:
+        command = ip.predict_at_phase(-1, row)
+        np.testing.assert_array_equal(command, reference.step(row).command)
+    assert np.all(np.isfinite(command))
+    assert ip.estimating_session.last_estimate.phase == reference.last_estimate.phase
+    assert abs(reference.last_estimate.phase - 0.5) < 0.25
+    assert ip.session.last_estimate.phase != ip.session.last_estimate.phase   # untouched (nan)
+    traj, phase = ip.predict_till_phase(demo[:40, :6], -1, 10)
+    assert traj.shape == (10, 6) and 0.0 < phase <= 1.0
+    assert ip.assign_cluster(demo[:40, :6], -1) == 0
 
 
 def test_tool_anomaly(data_dir):
