@@ -62,6 +62,7 @@ plugins:
             force_inspection: true
             extensions:
               - !relative $config_dir/docs/_hooks/griffe_rst.py
+              - !relative $config_dir/docs/_hooks/griffe_plugins.py
             show_source: false
             show_root_heading: true
             show_root_full_path: true

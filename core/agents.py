@@ -13,6 +13,7 @@ from __future__ import annotations
 import numbers
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -88,6 +89,9 @@ class DemonstrationSet(Sequence):
         Where each demonstration came from (file names), for messages.
     labels : sequence of int, optional
         Task label of each demonstration.
+    rest_tolerance : float, optional
+        The tolerance of :meth:`trim_rest` if the demonstrations were trimmed with it
+        (kept so that a model fitted on them trims new recordings the same way).
 
     Notes
     -----
@@ -97,16 +101,19 @@ class DemonstrationSet(Sequence):
 
     def __init__(self, trajectories: Sequence[np.ndarray], agents: Sequence[Agent], *,
                  sources: Sequence[str] | None = None,
-                 labels: Sequence[int] | None = None) -> None:
+                 labels: Sequence[int] | None = None,
+                 rest_tolerance: float | None = None) -> None:
         self.agents = check_agents(agents)
+        self.rest_tolerance = None if rest_tolerance is None else _check_tolerance(
+            rest_tolerance)
         self.n_dofs = sum(a.dofs for a in self.agents)
         n = len(trajectories)
         self.sources = tuple(sources) if sources is not None else tuple(
             f"demonstration {i}" for i in range(n))
         if len(self.sources) != n:
             raise ValueError(f"got {len(self.sources)} sources for {n} demonstrations")
-        if n < 2:
-            raise DataError(f"need at least 2 demonstrations, got {n}")
+        if n < 1:
+            raise DataError("need at least 1 demonstration, got 0")
         arrays = []
         for traj, source in zip(trajectories, self.sources, strict=True):
             arrays.append(self._check_one(traj, source))
@@ -199,7 +206,8 @@ class DemonstrationSet(Sequence):
         idx = [self._index(i) for i in indices]
         labels = None if self.labels is None else self.labels[idx]
         return DemonstrationSet([self._trajectories[i] for i in idx], self.agents,
-                                sources=[self.sources[i] for i in idx], labels=labels)
+                                sources=[self.sources[i] for i in idx], labels=labels,
+                                rest_tolerance=self.rest_tolerance)
 
     def trim_rest(self, tolerance: float) -> DemonstrationSet:
         """Drop leading and trailing rest rows of every demonstration.
@@ -214,9 +222,7 @@ class DemonstrationSet(Sequence):
         tolerance : float
             Largest absolute change, in data units, still counted as rest.
         """
-        if (isinstance(tolerance, bool) or not isinstance(tolerance, numbers.Real)
-                or not np.isfinite(tolerance) or tolerance < 0):
-            raise ValueError(f"trim tolerance must be a finite number >= 0, got {tolerance!r}")
+        tolerance = _check_tolerance(tolerance)
         trimmed = []
         for traj in self._trajectories:
             moving_from_start = np.any(np.abs(traj - traj[0]) > tolerance, axis=1)
@@ -229,7 +235,15 @@ class DemonstrationSet(Sequence):
             if last - first < 1:
                 first, last = 0, len(traj) - 1
             trimmed.append(traj[first:last + 1])
-        return DemonstrationSet(trimmed, self.agents, sources=self.sources, labels=self.labels)
+        return DemonstrationSet(trimmed, self.agents, sources=self.sources, labels=self.labels,
+                                rest_tolerance=tolerance)
+
+
+def _check_tolerance(tolerance: Any) -> float:
+    if (isinstance(tolerance, bool) or not isinstance(tolerance, numbers.Real)
+            or not np.isfinite(tolerance) or tolerance < 0):
+        raise ValueError(f"trim tolerance must be a finite number >= 0, got {tolerance!r}")
+    return float(tolerance)
 
 
 def _check_labels(labels: Sequence[int], n: int) -> np.ndarray:

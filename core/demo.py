@@ -60,7 +60,7 @@ def run_demo(out_dir: str | Path = ".", *, plot: bool = True, seed: int = 0,
     say(f"      online: {per_step * 1e6:.0f} us per reading (median) = {1 / per_step:,.0f} Hz")
     path = None
     if plot:
-        say("[4/4] plotting predicted vs true follower trajectories")
+        say("[4/4] plotting the follower predicted from half of the leader, every joint")
         path = _plot(model, test, Path(out_dir))
         say(f"      wrote {path}")
     else:
@@ -72,6 +72,11 @@ def run_demo(out_dir: str | Path = ".", *, plot: bool = True, seed: int = 0,
             "fit_ms": t_fit * 1e3, "plot": None if path is None else str(path)}
 
 
+#: Sampling rate assumed for the synthetic demonstrations' time axis (that of the reference's
+#: simulated recordings; the generator itself has no clock).
+DEMO_RATE_HZ = 50.0
+
+
 def _plot(model: InteractionPrimitives, test, out_dir: Path) -> Path:
     try:
         import matplotlib
@@ -81,35 +86,21 @@ def _plot(model: InteractionPrimitives, test, out_dir: Path) -> Path:
     except ImportError as exc:
         raise RuntimeError("the plot needs matplotlib: pip install 'mixip[plot]' "
                            "(or run with --no-plot)") from exc
+    from .plotting import plot_prediction
+
     out_dir.mkdir(parents=True, exist_ok=True)
-    traj = test[0]
-    phases = test.phases(0)
-    fracs = (0.3, 0.5, 0.8)
-    dofs = (0, 1, 2)
-    fig, axes = plt.subplots(len(dofs), len(fracs), figsize=(12, 7.5), sharex=True,
-                             squeeze=False)
+    traj, phases = test[0], test.phases(0)
     obs, ctl = model.observed_dofs_, model.controlled_dofs_
-    for col, frac in enumerate(fracs):
-        n = int(round(frac * len(traj)))
-        pred = model.predict(traj[:n, obs], phases=phases[:n], at=phases)
-        lo, hi = pred.band(z=2.0)
-        for row, d in enumerate(dofs):
-            ax = axes[row, col]
-            ax.fill_between(phases, lo[:, d], hi[:, d], color="tab:blue", alpha=0.25,
-                            label="±2σ (incl. noise)")
-            ax.plot(phases, pred.mean[:, d], color="tab:blue", label="predicted")
-            ax.plot(phases, traj[:, ctl[d]], color="k", lw=1, label="true")
-            ax.axvline(phases[n - 1], color="tab:red", ls="--", lw=1, label="observed until")
-            if row == 0:
-                ax.set_title(f"{frac:.0%} of the leader observed")
-            if col == 0:
-                ax.set_ylabel(f"{pred.dof_names[d]} [rad]")
-            if row == len(dofs) - 1:
-                ax.set_xlabel("phase")
-    axes[0, 0].legend(loc="best", fontsize=8)
-    fig.suptitle("mixip demo: follower predicted from a partial observation of the leader")
+    n = len(traj) // 2
+    pred = model.predict(traj[:n, obs], phases=phases[:n], at=phases)
+    fig = plot_prediction(pred, truth=traj[:, ctl], observed=traj[:, obs],
+                          observed_phases=phases,
+                          observed_names=[model.dof_names_[d] for d in obs],
+                          duration=(len(traj) - 1) / DEMO_RATE_HZ)
+    fig.suptitle(f"mixip demo: the follower predicted from the first half of the leader's "
+                 f"movement (held-out demonstration, {DEMO_RATE_HZ:g} Hz)")
     fig.tight_layout()
     path = out_dir / "mixip-demo.png"
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
     return path

@@ -13,7 +13,7 @@ import numpy as np
 from .agents import Agent, DemonstrationSet, check_agents, describe_agents
 from .errors import DataError
 
-__all__ = ["load_demonstrations", "read_demonstration_file"]
+__all__ = ["load_demonstrations", "read_demonstration_file", "demonstration_files"]
 
 _SUFFIXES = (".txt", ".csv")
 
@@ -111,8 +111,20 @@ def _data_line_numbers(text: str) -> list[int]:
             if line.strip() and not line.strip().startswith("#")]
 
 
-def _files_in(folder: Path, prefix: str | None, start_index: int,
-              count: int | None) -> list[Path]:
+def demonstration_files(folder: str | Path, prefix: str | None = None, start_index: int = 0,
+                        count: int | None = None) -> list[Path]:
+    """The demonstration files of ``folder``, in natural order (``demo_2`` before ``demo_10``).
+
+    Every ``.txt``/``.csv`` file, or with ``prefix`` the numbered files
+    ``{prefix}{i}.txt`` (or ``.csv``) for ``i`` in ``start_index .. start_index + count - 1``.
+
+    Raises
+    ------
+    DataError
+        A missing folder, a file instead of a folder, no such files, or a missing
+        numbered file.
+    """
+    folder = Path(folder).expanduser()
     if not folder.exists():
         raise DataError(f"demonstration folder '{folder}' does not exist")
     if not folder.is_dir():
@@ -169,7 +181,8 @@ def load_demonstrations(source: str | Path | Sequence[Any] | DemonstrationSet,
         Task label of each demonstration.
     trim_rest : float, optional
         When given, drop leading and trailing rest rows that differ from the first (last)
-        row by at most this much in every column (recorded data often starts at rest).
+        row by at most this much in every column (recorded data often starts at rest). The
+        set remembers it (``rest_tolerance``), and so does a model fitted on it.
 
     Returns
     -------
@@ -179,7 +192,7 @@ def load_demonstrations(source: str | Path | Sequence[Any] | DemonstrationSet,
     ------
     DataError
         A missing or empty folder, a ragged row, NaN/inf, a column count that does not match
-        the agents, or fewer than two demonstrations; the message names the file and row.
+        the agents, or no demonstration; the message names the file and row.
     ValueError
         Invalid agents, labels, ``prefix``/``start_index``/``count`` or ``trim_rest``.
     """
@@ -197,13 +210,10 @@ def load_demonstrations(source: str | Path | Sequence[Any] | DemonstrationSet,
         demos = source
         if labels is not None:
             demos = DemonstrationSet(list(source), agents, sources=source.sources,
-                                     labels=labels)
+                                     labels=labels, rest_tolerance=source.rest_tolerance)
     elif is_folder:
         folder = Path(source).expanduser()
-        files = _files_in(folder, prefix, start_index, count)
-        if len(files) < 2:
-            raise DataError(f"need at least 2 demonstrations, got {len(files)} "
-                            f"(file '{files[0].name}' in '{folder}')")
+        files = demonstration_files(folder, prefix, start_index, count)
         demos = DemonstrationSet([read_demonstration_file(f) for f in files], agents,
                                  sources=[f"file '{f}'" for f in files], labels=labels)
     else:

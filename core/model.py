@@ -11,7 +11,7 @@ import numpy as np
 from .agents import Agent, DemonstrationSet
 from .calibration import Calibration, check_calibration, cross_validated_calibration
 from .chain import check_plan, compose_links, fit_links, is_single_link
-from .errors import NotFittedError
+from .errors import DataError, NotFittedError
 from .fitting import WeightFit, fit_weights
 from .gaussian import (
     BlockPosterior,
@@ -113,6 +113,9 @@ class InteractionPrimitives:
     lengths_ : ndarray of int, shape (n_demos,)
         Number of readings of each training demonstration (phase velocity ``1 /
         (length - 1)``); ``None`` for a model loaded from a file that did not store them.
+    rest_tolerance_ : float or None
+        The training demonstrations' :meth:`~mixip.DemonstrationSet.trim_rest` tolerance
+        (``None``: untrimmed); :meth:`prepare` applies it to new recordings.
     calibration_ : Calibration or None
         The variance scales of ``calibration="cv"``.
     covariance_floor_ : float or None
@@ -213,7 +216,17 @@ class InteractionPrimitives:
         if not isinstance(demos, DemonstrationSet):
             raise ValueError(f"fit expects a DemonstrationSet (see mixip.load_demonstrations), "
                              f"got {type(demos).__name__}")
+        if len(demos) < 2:
+            raise DataError(f"fit needs at least 2 demonstrations, got {len(demos)}")
         built = self._resolve()
+        shortest = int(np.argmin(demos.lengths))
+        n_b = built["basis"][1].n_basis
+        if n_b > demos.lengths[shortest]:
+            raise DataError(f"n_basis={n_b} gives more weights per DOF than the "
+                            f"{demos.lengths[shortest]} rows of the shortest demonstration "
+                            f"({demos.sources[shortest]}): its weights would be fitted to "
+                            f"nothing; use n_basis <= {demos.lengths[shortest]} (10-30 is "
+                            f"typical)")
         names = tuple(a.name for a in demos.agents)
         if self.observed not in names:
             raise ValueError(f"observed must name one of the agents {list(names)}, "
@@ -238,6 +251,7 @@ class InteractionPrimitives:
                                       basis.n_basis, labels_arr, rng)
         self._set_fitted(demos.agents, built, links, wfit.weights, wfit.residual_var,
                          link_mixtures, demos.lengths)
+        self.rest_tolerance_ = demos.rest_tolerance
         if alpha is not None:
             self.observation_noise_ = alpha
         self.noise_correlation_ = rho
@@ -324,6 +338,7 @@ class InteractionPrimitives:
         self.noise_correlation_ = (0.0 if self.noise_correlation is None
                                    else float(self.noise_correlation))
         self.lengths_ = None if lengths is None else np.asarray(lengths, dtype=np.int64)
+        self.rest_tolerance_: float | None = None
         self.calibration_: Calibration | None = None
         mixture = (link_mixtures[0] if is_single_link(links)
                    else compose_links(link_mixtures, agents, links, n_b))
@@ -545,6 +560,39 @@ class InteractionPrimitives:
             backend = (_registered_name(regs.phase, phase), phase)
         other.backends_ = {**self.backends_, "phase": backend}
         return other
+
+    def prepare(self, demos: DemonstrationSet) -> DemonstrationSet:
+        """New recordings preprocessed as the training demonstrations were.
+
+        Trims rest rows with :attr:`rest_tolerance_` when the model's demonstrations were
+        trimmed and ``demos`` are not.
+
+        Parameters
+        ----------
+        demos : DemonstrationSet
+
+        Returns
+        -------
+        DemonstrationSet
+
+        Raises
+        ------
+        ValueError
+            When ``demos`` were trimmed with another tolerance than the training set (or
+            trimmed while it was not): the phases would not mean the same thing.
+        """
+        self._check_fitted("prepare")
+        if not isinstance(demos, DemonstrationSet):
+            raise ValueError(f"prepare expects a DemonstrationSet, got {type(demos).__name__}")
+        mine, theirs = self.rest_tolerance_, demos.rest_tolerance
+        if theirs == mine:
+            return demos
+        if theirs is None:
+            return demos.trim_rest(mine)
+        trained = "untrimmed" if mine is None else f"trimmed with trim_rest={mine:g}"
+        raise ValueError(f"these demonstrations were trimmed with trim_rest={theirs:g} but "
+                         f"the model's were {trained}; load them untrimmed and let "
+                         f"model.prepare trim them")
 
     def observed_range(self) -> tuple[np.ndarray, np.ndarray]:
         """Smallest and largest value of each observed DOF over the fitted demonstrations.

@@ -10,7 +10,7 @@ metadata's ``links``. A mixture with a low-rank form (mixture of PPCA) adds
 calibrated model ``calibration_phases`` and ``calibration_scales``; ``lengths`` holds the
 training demonstrations' numbers of readings.
 The metadata holds the agents, the backends (registered name and full parameters), the
-scalar settings, ``observation_noise_``, ``noise_correlation_`` and (optional)
+scalar settings, ``observation_noise_``, ``noise_correlation_``, ``rest_tolerance_`` and (optional)
 ``constructor_params``: the ``*_params`` and ``random_state`` as given, so a loaded
 model's ``get_params()`` equals the saved one's. Loading uses
 ``numpy.load(allow_pickle=False)`` and checks every array's dtype, shape and finiteness.
@@ -142,6 +142,7 @@ def save_model(model: InteractionPrimitives, path: str | Path, *,
         "observation_noise_": model.observation_noise_,
         "noise_correlation": model.noise_correlation,
         "noise_correlation_": model.noise_correlation_,
+        "rest_tolerance_": model.rest_tolerance_,
         "ridge": model.ridge,
         "prediction": model.prediction,
         "n_basis": model.n_basis,
@@ -396,6 +397,9 @@ def load_model(path: str | Path) -> InteractionPrimitives:
         alpha = check_positive_float(meta["observation_noise_"], "observation_noise_")
         # files written before the noise correlation existed used white noise
         rho = check_correlation(meta.get("noise_correlation_", 0.0), "noise_correlation_")
+        tolerance = meta.get("rest_tolerance_")     # absent in older files: untrimmed
+        if tolerance is not None:
+            tolerance = check_positive_float(tolerance, "rest_tolerance_", allow_zero=True)
         n_dofs = sum(a.dofs for a in agents)
         _check_shapes(path, arrays, n_dofs, n_dofs * built["basis"][1].n_basis)
         links = built["strategy"][1].plan(tuple(a.name for a in agents), meta["observed"])
@@ -414,5 +418,6 @@ def load_model(path: str | Path) -> InteractionPrimitives:
         raise ModelFileError(f"'{path}' is corrupted: {type(exc).__name__}: {exc}") from exc
     model.observation_noise_ = alpha  # the value the saved model used, exactly
     model.noise_correlation_ = rho
+    model.rest_tolerance_ = tolerance
     model._restore_regularisation()
     return model

@@ -11,6 +11,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+import mixip
 from mixip import Agent, DataError, DemonstrationSet
 from mixip.agents import check_agents, describe_agents, normalised_phases
 
@@ -203,11 +204,13 @@ def test_non_finite_value_names_row_and_column(value, shown):
         DemonstrationSet([np.zeros((3, 3)), traj], SMALL, sources=["run.csv", "walk.csv"])
 
 
-def test_fewer_than_two_demonstrations():
-    with pytest.raises(DataError, match=r"^need at least 2 demonstrations, got 1$"):
-        DemonstrationSet([np.zeros((3, 3))], SMALL)
-    with pytest.raises(DataError, match=r"^need at least 2 demonstrations, got 0$"):
+def test_one_demonstration_is_a_set_but_too_few_to_fit():
+    one = DemonstrationSet([np.zeros((3, 3))], SMALL)
+    assert len(one) == 1
+    with pytest.raises(DataError, match=r"^need at least 1 demonstration, got 0$"):
         DemonstrationSet([], SMALL)
+    with pytest.raises(DataError, match=r"^fit needs at least 2 demonstrations, got 1$"):
+        mixip.InteractionPrimitives(observed=SMALL[0].name, n_basis=2).fit(one)
 
 
 def test_sources_must_match_demonstrations():
@@ -288,8 +291,7 @@ def test_subset_errors():
         demos.subset([0, 9])
     with pytest.raises(TypeError, match=r"^demonstration index must be an integer"):
         demos.subset([True, False, True])  # a mask is not a list of indices
-    with pytest.raises(DataError, match=r"^need at least 2 demonstrations, got 1$"):
-        demos.subset([2])
+    assert len(demos.subset([2])) == 1
 
 
 # -------------------------------------------------------------------------- trim_rest

@@ -109,3 +109,176 @@ def test_demo_prints_figures_and_writes_the_plot(tmp_path, capsys):
     assert "30%" in out and "50%" in out and "80%" in out and "Hz" in out
     png = tmp_path / "mixip-demo.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# ----------------------------------------------------------- the defects of a new user
+def _fit(folder, capsys, *extra):
+    model = folder / "model.npz"
+    code, out, err = run(["fit", str(folder / "train"), "--agents", "leader:6,follower:6",
+                          "--observed", "leader", "-o", str(model), "--n-basis", "8",
+                          "--overwrite", *extra], capsys)
+    assert code == 0, err
+    return model
+
+
+def test_version_and_python_dash_m(capsys):
+    import subprocess
+    import sys
+
+    import mixip
+
+    with pytest.raises(SystemExit) as stop:
+        main(["--version"])
+    assert stop.value.code == 0
+    assert capsys.readouterr().out.strip() == f"mixip {mixip.__version__}"
+    done = subprocess.run([sys.executable, "-m", "mixip", "--version"], capture_output=True,
+                          text=True, check=True)
+    assert done.stdout.strip() == f"mixip {mixip.__version__}"
+
+
+def test_every_option_has_help_and_its_default(capsys):
+    for command in ("fit", "predict", "bench", "demo"):
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        text = capsys.readouterr().out
+        assert "(default:" in text, command
+    with pytest.raises(SystemExit):
+        main(["fit", "--help"])
+    text = capsys.readouterr().out
+    for option in ("--strategy", "--labels", "--calibration", "--mixture-param",
+                   "--phase-param", "--random-state", "--noise-correlation"):
+        assert option in text
+
+
+def test_fit_sets_strategy_labels_calibration_and_backend_parameters(folder, capsys):
+    import mixip
+
+    labels = ",".join(["0"] * 6 + ["1"] * 6)
+    model = _fit(folder, capsys, "--mixture", "gmm", "--mixture-param", "n_components=2",
+                 "--labels", labels, "--phase", "bip", "--phase-param", "n_velocities=3",
+                 "--random-state", "5", "--noise-correlation", "0")
+    loaded = mixip.load_model(model)
+    assert loaded.mixture_.n_components == 2
+    assert loaded.backends_["phase"][1].params()["n_velocities"] == 3
+    assert loaded.random_state == 5 and loaded.noise_correlation_ == 0.0
+    (folder / "labels.txt").write_text("\n".join(labels.split(",")))
+    model = _fit(folder, capsys, "--labels", str(folder / "labels.txt"), "--strategy",
+                 "one-to-one", "--calibration", "cv")
+    loaded = mixip.load_model(model)
+    assert loaded.strategy == "one-to-one" and loaded.calibration_ is not None
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    (["--mixture-param", "n_components"], "--mixture-param expects KEY=VALUE"),
+    (["--labels", "0,1,x"], "--labels expects integers"),
+    (["--labels", "0,1"], "expected 12 labels (one per demonstration), got shape (2,)"),
+    (["--n-basis", "1000"], "n_basis=1000 gives more weights per DOF than the"),
+])
+def test_fit_errors(folder, capsys, extra, message):
+    code, _, err = run(["fit", str(folder / "train"), "--agents", "leader:6,follower:6",
+                        "--observed", "leader", "-o", str(folder / "m.npz"), *extra], capsys)
+    assert code == 2 and message in err and "Traceback" not in err
+    assert not (folder / "m.npz").exists()
+
+
+def test_predict_one_recording_and_write_its_prediction(folder, capsys):
+    model = _fit(folder, capsys)
+    one = folder / "held" / "demo_12.csv"
+    code, out, _ = run(["predict", str(model), str(one), "--json"], capsys)
+    assert code == 0 and len(json.loads(out)["demonstrations"]) == 1
+    single = folder / "single"
+    single.mkdir()
+    (single / "run.csv").write_text(one.read_text())
+    outdir = folder / "pred"
+    code, out, _ = run(["predict", str(model), str(single), "--output", str(outdir),
+                        "--rate", "50"], capsys)
+    assert code == 0 and f"wrote {outdir / 'run.prediction.csv'}" in out
+    table = np.genfromtxt(outdir / "run.prediction.csv", delimiter=",", names=True)
+    traj = np.loadtxt(one, delimiter=",")
+    assert len(table) == len(traj)
+    assert table.dtype.names[:3] == ("phase", "time_s", "follower0_mean")
+    np.testing.assert_allclose(table["time_s"][-1], (len(traj) - 1) / 50)
+    assert np.all(table["follower0_low95"] < table["follower0_mean"])
+    assert np.all(table["follower0_mean"] < table["follower0_high95"])
+    assert table["observed"].sum() == round(0.5 * len(traj))
+    # the same as the Python API
+    import mixip
+
+    m = mixip.load_model(model)
+    phases = mixip.DemonstrationSet([traj], m.agents_).phases(0)
+    n = round(0.5 * len(traj))
+    pred = m.predict(traj[:n, :6], phases=phases[:n], at=phases)
+    np.testing.assert_allclose(table["follower0_mean"], pred.mean[:, 0], rtol=1e-8, atol=1e-9)
+    # nothing is overwritten without --overwrite
+    before = (outdir / "run.prediction.csv").read_text()
+    code, _, err = run(["predict", str(model), str(single), "--output", str(outdir)], capsys)
+    assert code == 2 and "already exists; pass --overwrite" in err
+    assert (outdir / "run.prediction.csv").read_text() == before
+
+
+def test_predict_from_the_observed_agent_alone_with_npz_and_plot(folder, capsys):
+    model = _fit(folder, capsys)
+    leader = folder / "leader"
+    leader.mkdir()
+    for f in sorted((folder / "held").iterdir()):
+        np.savetxt(leader / f.name, np.loadtxt(f, delimiter=",")[:, :6], delimiter=",")
+    npz, png = folder / "pred.npz", folder / "pred.png"
+    code, out, _ = run(["predict", str(model), str(leader), "--output", str(npz), "--plot",
+                        str(png), "--json"], capsys)
+    assert code == 0
+    summary = json.loads(out)
+    assert summary["scored"] is False and summary["mean_rmse"] is None
+    assert summary["written"] == [str(npz), str(png)]
+    with np.load(npz, allow_pickle=False) as saved:
+        assert saved["0_mean"].shape[1] == 6 and list(saved["dof_names"])[0] == "follower[0]"
+        assert np.all(saved["0_low"] < saved["0_high"])
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    code, _, err = run(["predict", str(model), str(folder / "train" / "demo_0.csv"),
+                        "--plot", str(png)], capsys)
+    assert code == 2 and "already exists" in err
+    bad = folder / "bad"
+    bad.mkdir()
+    np.savetxt(bad / "x.csv", np.zeros((20, 4)), delimiter=",")
+    code, _, err = run(["predict", str(model), str(bad)], capsys)
+    assert code == 2 and ("has 4 columns; this model needs 12 (every agent, to score the "
+                          "prediction) or 6 (the observed agent 'leader' alone") in err
+
+
+def test_the_model_remembers_trim_rest(folder, capsys):
+    import mixip
+
+    rest = folder / "rest"
+    for part in ("train", "held"):
+        (rest / part).mkdir(parents=True)
+        for f in (folder / part).iterdir():
+            traj = np.loadtxt(f, delimiter=",")
+            padded = np.vstack([np.repeat(traj[:1], 25, axis=0), traj,
+                                np.repeat(traj[-1:], 25, axis=0)])
+            np.savetxt(rest / part / f.name, padded, delimiter=",")
+    model = rest / "model.npz"
+    code, _, err = run(["fit", str(rest / "train"), "--agents", "leader:6,follower:6",
+                        "--observed", "leader", "-o", str(model), "--n-basis", "8",
+                        "--trim-rest", "1e-9"], capsys)
+    assert code == 0, err
+    assert mixip.load_model(model).rest_tolerance_ == 1e-9
+    code, remembered, err = run(["predict", str(model), str(rest / "held"), "--json"], capsys)
+    assert code == 0 and "warning" not in err
+    code, explicit, _ = run(["predict", str(model), str(rest / "held"), "--json",
+                             "--trim-rest", "1e-9"], capsys)
+    assert json.loads(remembered)["mean_rmse"] == json.loads(explicit)["mean_rmse"]
+    code, _, err = run(["predict", str(model), str(rest / "held"), "--trim-rest", "0.5"],
+                       capsys)
+    assert code == 0 and "warning: the model's demonstrations were trimmed with" in err
+
+
+def test_predict_into_a_closed_pipe_is_quiet(folder, capsys):
+    import subprocess
+    import sys
+
+    model = _fit(folder, capsys)
+    cmd = (f"{sys.executable} -m mixip predict {model} {folder / 'held'} --json | head -2")
+    done = subprocess.run(["bash", "-o", "pipefail", "-c", cmd], capture_output=True,
+                          text=True)
+    assert done.stdout.splitlines() == ["{", '  "observed_fraction": 0.5,']
+    assert "Traceback" not in done.stderr and "BrokenPipe" not in done.stderr
+    assert done.returncode == 0

@@ -170,11 +170,9 @@ def test_numbered_naming_arguments_are_checked(tmp_path, kwargs, message):
         load_demonstrations(tmp_path, SMALL, **kwargs)
 
 
-def test_one_numbered_file_is_too_few(tmp_path):
+def test_one_numbered_file_loads(tmp_path):
     _write(tmp_path / "p0.txt", _array(3))
-    with pytest.raises(DataError, match=_exact(
-            f"need at least 2 demonstrations, got 1 (file 'p0.txt' in '{tmp_path}')")):
-        load_demonstrations(tmp_path, SMALL, prefix="p", count=1)
+    assert len(load_demonstrations(tmp_path, SMALL, prefix="p", count=1)) == 1
 
 
 # ------------------------------------------------------------------------ lists of arrays
@@ -260,9 +258,8 @@ def test_folder_without_data_files(tmp_path, other_files):
 
 def test_folder_with_one_file(tmp_path):
     _write(tmp_path / "only.csv", _array(3))
-    with pytest.raises(DataError, match=_exact(
-            f"need at least 2 demonstrations, got 1 (file 'only.csv' in '{tmp_path}')")):
-        load_demonstrations(tmp_path, SMALL)
+    demos = load_demonstrations(tmp_path, SMALL)
+    assert len(demos) == 1 and demos.sources == (f"file '{tmp_path / 'only.csv'}'",)
 
 
 # ---------------------------------------------------------------------- file errors

@@ -561,3 +561,41 @@ def test_training_lengths_are_saved_and_checked(saved, tmp_path):
     with pytest.raises(mixip.ModelFileError, match="'lengths' must hold one whole number"):
         mixip.load_model(bad)
 
+
+
+def test_rest_trimming_is_saved_and_applied_to_new_recordings(demos, tmp_path):
+    padded = [np.vstack([np.repeat(t[:1], 20, axis=0), t]) for t in demos]
+    raw = mixip.DemonstrationSet(padded, demos.agents)
+    trimmed = raw.trim_rest(1e-9)
+    assert trimmed.rest_tolerance == 1e-9 and raw.rest_tolerance is None
+    assert trimmed.subset([0, 1]).rest_tolerance == 1e-9
+    model = InteractionPrimitives(observed="leader", n_basis=8).fit(trimmed.subset(range(15)))
+    loaded = _round_trip(model, tmp_path / "trimmed.npz")
+    assert loaded.rest_tolerance_ == model.rest_tolerance_ == 1e-9
+    new = raw.subset(range(15, 20))
+    prepared = loaded.prepare(new)
+    assert prepared.rest_tolerance == 1e-9
+    for a, b in zip(prepared, trimmed.subset(range(15, 20)), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert loaded.prepare(prepared) is prepared
+    with pytest.raises(ValueError, match=re.escape(
+            "these demonstrations were trimmed with trim_rest=0.5 but the model's were "
+            "trimmed with trim_rest=1e-09; load them untrimmed and let model.prepare trim")):
+        loaded.prepare(new.trim_rest(0.5))
+    untrimmed = InteractionPrimitives(observed="leader", n_basis=8).fit(demos)
+    assert untrimmed.rest_tolerance_ is None and untrimmed.prepare(raw) is raw
+    with pytest.raises(ValueError, match="but the model's were untrimmed"):
+        untrimmed.prepare(trimmed)
+
+
+def test_a_file_without_rest_tolerance_loads_as_untrimmed(saved, tmp_path):
+    def drop(md):
+        assert "rest_tolerance_" in md
+        del md["rest_tolerance_"]
+        return md
+
+    older = _rewrite(saved, tmp_path / "older.npz", meta=drop)
+    assert mixip.load_model(older).rest_tolerance_ is None
+    bad = _rewrite(saved, tmp_path / "bad.npz", meta=lambda md: {**md, "rest_tolerance_": -1})
+    with pytest.raises(ModelFileError, match="rest_tolerance_ must be a finite number >= 0"):
+        mixip.load_model(bad)

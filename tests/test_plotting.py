@@ -1,0 +1,81 @@
+"""mixip.plotting: figures with the expected artists, drawn without a display."""
+
+import numpy as np
+import pytest
+
+matplotlib = pytest.importorskip("matplotlib")
+matplotlib.use("Agg")
+
+from matplotlib.collections import PolyCollection  # noqa: E402
+
+from mixip.plotting import agent_groups, plot_prediction  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def case(fitted, handover):
+    traj, phases = handover[45], handover.phases(45)
+    n = len(traj) // 3
+    pred = fitted.predict(traj[:n, :6], phases=phases[:n], at=phases)
+    return traj, phases, n, pred
+
+
+def _data_axes(fig):
+    return [ax for ax in fig.axes if ax.get_visible()]
+
+
+def test_agent_groups():
+    assert agent_groups(["a[0]", "a[1]", "b[0]", "c"]) == [("a", [0, 1]), ("b", [2]),
+                                                           ("c", [3])]
+
+
+def test_every_controlled_dof_has_mean_band_truth_and_the_observed_line(case):
+    traj, phases, n, pred = case
+    fig = plot_prediction(pred, truth=traj[:, 6:])
+    axes = _data_axes(fig)
+    assert len(axes) == 6
+    for d, ax in enumerate(axes):
+        assert ax.get_title() == f"follower[{d}]"
+        bands = [c for c in ax.collections if isinstance(c, PolyCollection)]
+        assert len(bands) == 1
+        lines = ax.get_lines()          # mean, truth, observed-until
+        assert len(lines) == 3
+        np.testing.assert_allclose(lines[0].get_ydata(), pred.mean[:, d])
+        np.testing.assert_allclose(lines[1].get_ydata(), traj[:, 6 + d])
+        assert lines[2].get_xdata()[0] == pytest.approx(pred.phase)
+        low, high = pred.band()
+        path = bands[0].get_paths()[0].vertices
+        assert path[:, 1].min() == pytest.approx(low[:, d].min())
+        assert path[:, 1].max() == pytest.approx(high[:, d].max())
+    assert axes[0].get_xlabel() == "" or axes[-1].get_xlabel() == "phase"
+
+
+def test_the_observed_agent_row_and_a_time_axis(case):
+    traj, phases, n, pred = case
+    fig = plot_prediction(pred, truth=traj[:, 6:], observed=traj[:, :6], observed_phases=phases,
+                          observed_names=[f"leader[{i}]" for i in range(6)], duration=4.0)
+    axes = _data_axes(fig)
+    assert len(axes) == 12
+    first = axes[0]
+    assert first.get_title() == "leader[0]" and first.get_ylabel() == "leader (observed)"
+    seen, unseen, until = first.get_lines()
+    assert len(seen.get_xdata()) == n and len(unseen.get_xdata()) == len(traj) - n
+    np.testing.assert_allclose(seen.get_xdata(), 4.0 * phases[:n])
+    assert until.get_xdata()[0] == pytest.approx(4.0 * pred.phase)
+    assert axes[-1].get_xlabel() == "time [s]"
+
+
+def test_draws_into_a_given_figure_and_checks_its_input(case):
+    import matplotlib.pyplot as plt
+
+    traj, phases, n, pred = case
+    fig = plt.figure()
+    assert plot_prediction(pred, fig=fig) is fig
+    with pytest.raises(ValueError, match=r"truth must have the prediction's shape \("):
+        plot_prediction(pred, truth=traj[:, :3])
+    with pytest.raises(ValueError, match="observed needs observed_phases"):
+        plot_prediction(pred, observed=traj[:, :6])
+    with pytest.raises(ValueError, match="expected 5 observed_phases"):
+        plot_prediction(pred, observed=traj[:5, :6], observed_phases=phases[:4])
+    with pytest.raises(ValueError, match="duration must be a number of seconds > 0"):
+        plot_prediction(pred, duration=0)
+    plt.close("all")
