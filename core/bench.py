@@ -1,8 +1,9 @@
 """Benchmarks behind ``mixip bench`` (DESIGN §4), each beside a same-run baseline.
 
 Every timing is the median over repeated runs; the baseline is the same operation written
-as plain dense numpy (dense ``H`` over the full weight vector, explicit inverse), measured
-in the same run, so the ratio is meaningful on a noisy shared machine.
+as competent plain numpy (dense ``H`` over the full weight vector, ``H Sigma`` formed once,
+one ``solve``: :func:`dense_kalman_update`), measured in the same run, so the ratio is
+meaningful on a noisy shared machine.
 """
 
 from __future__ import annotations
@@ -89,13 +90,16 @@ def median_step_time(session: Session, readings: np.ndarray, phases: np.ndarray,
 
 def dense_kalman_update(mu: np.ndarray, cov: np.ndarray, h: np.ndarray, z: np.ndarray,
                         noise: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Textbook Kalman update with a dense ``H`` and an explicit inverse: the baseline.
+    """The Kalman update a competent engineer writes in plain numpy: the baseline.
 
-    ``noise`` is the reading noise covariance ``(n, n)``, or a variance (times ``I``).
+    Dense ``H`` over the full weight vector; ``H Sigma`` formed once, the gain from one
+    ``solve`` (no explicit inverse, no ``K H Sigma`` triple product). ``noise`` is the
+    reading noise covariance ``(n, n)``, or a variance (times ``I``).
     """
     noise_cov = noise * np.eye(h.shape[0]) if np.ndim(noise) == 0 else noise
-    k = cov @ h.T @ np.linalg.inv(h @ cov @ h.T + noise_cov)
-    return mu + k @ (z - h @ mu), cov - k @ h @ cov
+    hs = h @ cov                                                   # (n, M)
+    gain = np.linalg.solve(hs @ h.T + noise_cov, hs).T              # (M, n)
+    return mu + gain @ (z - h @ mu), cov - gain @ hs
 
 
 def _dense_h(model: InteractionPrimitives, phis: np.ndarray) -> np.ndarray:
@@ -130,7 +134,7 @@ def _update_rows(data, n_basis: int, repeats: int) -> list[BenchRow]:
                  "us", dense * 1e6, "<= 50 us, >= 2x dense" if n_basis == 15 else ""),
         BenchRow(f"  as rate ({n_basis} bases)", 1.0 / ours, "Hz"),
         BenchRow(f"session.step (validate+condition+command), {n_basis} bases", step * 1e6,
-                 "us", None, ""),
+                 "us", dense * 1e6, ">= 2x dense" if n_basis == 15 else ""),
     ]
 
 

@@ -18,7 +18,8 @@ positive semi-definite; no explicit inverse is formed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -54,8 +55,26 @@ def cholesky(cov: np.ndarray, what: str = "covariance") -> np.ndarray:
             f"(covariance_floor / observation_noise)") from None
 
 
+_LAPACK: tuple = ()
+
+
+def _lapack() -> tuple:
+    """``(dpotrf, dtrtrs)`` from scipy's LAPACK, imported on first use (import time)."""
+    global _LAPACK
+    if not _LAPACK:
+        from scipy.linalg import lapack
+
+        _LAPACK = (lapack.dpotrf, lapack.dtrtrs)
+    return _LAPACK
+
+
 def logsumexp(a: np.ndarray, axis: int = -1) -> np.ndarray:
     """``log(sum(exp(a)))`` along ``axis`` without overflow; ``-inf`` rows give ``-inf``."""
+    if a.ndim == 1:                          # the online case: a few components, no errstate
+        top = a.max()
+        if not math.isfinite(top):
+            return top
+        return top + math.log(np.exp(a - top).sum())
     m = np.max(a, axis=axis, keepdims=True)
     m = np.where(np.isfinite(m), m, 0.0)
     with np.errstate(divide="ignore"):
@@ -174,6 +193,8 @@ class BlockPosterior:
     @property
     def responsibilities(self) -> np.ndarray:
         """Posterior over components ``p(k | readings)``, shape ``(K,)`` (log-space softmax)."""
+        if self.log_weights.shape[0] == 1 and math.isfinite(self.log_weights[0]):
+            return np.ones(1)
         lw = self.log_weights - logsumexp(self.log_weights)
         return np.exp(lw)
 
@@ -184,7 +205,8 @@ class BlockPosterior:
         """
         if log_factor == 0.0:
             return self
-        return replace(self, log_weights=self.log_weights + log_factor)
+        return BlockPosterior(self.means, self.covs, self.log_weights + log_factor,
+                              self.n_dofs, self.n_steps, self.low_rank)
 
     def expected_readings(self, phi: np.ndarray) -> np.ndarray:
         """Mean reading of each component at a phase with basis row ``phi``, shape ``(K, P)``."""
@@ -209,22 +231,26 @@ class BlockPosterior:
             The posterior, with ``log_weights`` increased by each component's exact
             predictive log density of the reading.
         """
+        potrf, trtrs = _lapack()
         k, m = self.means.shape
         p = self.n_dofs
         n = m // p
         cross = phi @ self.covs.reshape(k, p, n, m)               # H Sigma, (K, P, M)
-        innov_cov = cross.reshape(k, p, p, n) @ phi + alpha * np.eye(p)  # eq. 3.19 inverse
+        innov_cov = cross.reshape(k, p, p, n) @ phi                # H Sigma H^T, (K, P, P)
+        innov_cov.reshape(k, -1)[:, ::p + 1] += alpha              # + alpha I (eq. 3.19)
         resid = z - self.means.reshape(k, p, n) @ phi              # z - H mu,  (K, P)
-        chol = np.linalg.cholesky(innov_cov)
-        chol_inv = np.linalg.inv(chol)                             # P x P, cheap
-        v = chol_inv @ cross                                       # L^-1 H Sigma, (K, P, M)
-        u = (chol_inv @ resid[:, :, None])[:, :, 0]                # L^-1 r, (K, P)
-        means = self.means + (u[:, None, :] @ v)[:, 0, :]          # eq. 3.17
-        covs = np.empty_like(self.covs)
-        for c in range(k):                                         # eq. 3.18 as Sigma - V^T V;
-            covs[c] = self.covs[c] - v[c].T @ v[c]                 # V^T V is exactly symmetric
-        logdet = 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
-        loglik = -0.5 * (np.sum(u * u, axis=1) + logdet + p * LOG_2PI)
+        means, covs, loglik = np.empty_like(self.means), np.empty_like(self.covs), np.empty(k)
+        for c in range(k):             # LAPACK on P x P: numpy.linalg's overhead is 10x this
+            chol, info = potrf(innov_cov[c], lower=1, clean=1)
+            if info:
+                raise np.linalg.LinAlgError(
+                    "the innovation covariance of a reading is not positive definite; "
+                    "increase the observation noise")
+            v = trtrs(chol, cross[c], lower=1)[0]                  # L^-1 H Sigma, (P, M)
+            u = trtrs(chol, resid[c], lower=1)[0]                  # L^-1 r, (P,)
+            means[c] = self.means[c] + u @ v                       # eq. 3.17
+            np.subtract(self.covs[c], v.T @ v, out=covs[c])        # eq. 3.18 as Sigma - V^T V
+            loglik[c] = -0.5 * (u @ u + 2.0 * np.log(chol.diagonal()).sum() + p * LOG_2PI)
         return BlockPosterior(means, covs, self.log_weights + loglik, p, self.n_steps + 1)
 
     def condition_batch(self, phis: np.ndarray, readings: np.ndarray,

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import weakref
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -205,11 +206,36 @@ def _residual_pairs(residual_cov: np.ndarray, q: int, n_b: int) -> np.ndarray:
     return np.ascontiguousarray(pairs)
 
 
-def _blas_controller() -> Any:
-    """The BLAS libraries loaded in this process now (threadpoolctl; about 0.5 ms)."""
-    from threadpoolctl import ThreadpoolController
+class _BlasLimit:
+    """One process-wide BLAS thread limit, held while any session that asked for it is open.
 
-    return ThreadpoolController().select(user_api="blas")
+    Switching the thread count on every step cost more than the step itself (OpenBLAS
+    re-arms its threads on the next call: a 6-DOF step took 750 us with the switch and 360 us
+    without on this project's 2-core machine), so the limit is set when the first limiting
+    session opens (and again when each later one opens) and the original counts are
+    restored when the last one closes.
+    """
+
+    holders = 0
+    limiter: Any = None
+
+    @classmethod
+    def acquire(cls, threads: int) -> None:
+        from threadpoolctl import threadpool_limits
+
+        limiter = threadpool_limits(limits=threads, user_api="blas")
+        if cls.holders == 0:           # remember the counts from before the first session
+            cls.limiter = limiter
+        # else: applied again, in case a threadpoolctl context of other code restored
+        # its own entry counts since
+        cls.holders += 1
+
+    @classmethod
+    def release(cls) -> None:
+        cls.holders -= 1
+        if cls.holders == 0 and cls.limiter is not None:
+            cls.limiter.restore_original_limits()
+            cls.limiter = None
 
 
 def _name(handler: Any) -> str:
@@ -230,7 +256,7 @@ class ValidateReading(_Handler):
 
     def __call__(self, ctx: StepContext) -> None:
         s = self.session
-        p = s.model.n_observed_dofs
+        p = s.n_observed
         raw = np.asarray(ctx.reading) if not isinstance(ctx.reading, str) else None
         if raw is None or raw.dtype.kind not in "biuf":
             ctx.halt(f"reading is not a real numeric array: {ctx.reading!r:.60}")
@@ -240,24 +266,12 @@ class ValidateReading(_Handler):
             ctx.halt(f"expected a reading with {p} values (agent {s.model.observed!r}), "
                      f"got shape {z.shape}")
             return
-        if not np.all(np.isfinite(z)):
-            ctx.halt(f"reading contains NaN or inf at index {int(np.argmin(np.isfinite(z)))}")
+        # one comparison on the usual path (NaN fails it too); the reasons on the other
+        good = (((s.plausible[0] <= z) & (z <= s.plausible[1])).all() if s.plausible
+                else np.isfinite(z).all() and np.abs(z).max() <= _MAX_READING)
+        if not good:
+            ctx.halt(self._reason(z))
             return
-        if np.max(np.abs(z)) > _MAX_READING:
-            ctx.halt(f"reading value {np.max(np.abs(z)):.3g} is implausibly large "
-                     f"(limit {_MAX_READING:.0e})")
-            return
-        if s.plausible is not None:
-            low, high = s.plausible
-            out = np.flatnonzero((z < low) | (z > high))
-            if out.size:
-                i = int(out[0])
-                name = s.model.dof_names_[s.model.observed_dofs_[i]]
-                ctx.halt(f"reading {i} ({name}) is {z[i]:.4g}, outside the plausible range "
-                         f"[{low[i]:.4g}, {high[i]:.4g}] (the demonstrations' range widened "
-                         f"by {s.plausibility:g} x their largest span; "
-                         f"Session(plausibility=None) turns this check off)")
-                return
         if ctx.t is not None:
             if isinstance(ctx.t, bool) or not isinstance(ctx.t, numbers.Real):
                 ctx.halt(f"timestamp t must be a number of seconds, got {ctx.t!r:.40}")
@@ -269,6 +283,23 @@ class ValidateReading(_Handler):
                 ctx.halt(f"timestamp went backwards: t={ctx.t} after t={s.last_t}")
                 return
         ctx.z = z
+
+    def _reason(self, z: np.ndarray) -> str:
+        """Why a reading failed the check of :meth:`__call__`."""
+        s = self.session
+        finite = np.isfinite(z)
+        if not finite.all():
+            return f"reading contains NaN or inf at index {int(np.argmin(finite))}"
+        if np.abs(z).max() > _MAX_READING:
+            return (f"reading value {np.abs(z).max():.3g} is implausibly large "
+                    f"(limit {_MAX_READING:.0e})")
+        low, high = s.plausible
+        i = int(np.flatnonzero((z < low) | (z > high))[0])
+        name = s.model.dof_names_[s.model.observed_dofs_[i]]
+        return (f"reading {i} ({name}) is {z[i]:.4g}, outside the plausible range "
+                f"[{low[i]:.4g}, {high[i]:.4g}] (the demonstrations' range widened by "
+                f"{s.plausibility:g} x their largest span; Session(plausibility=None) turns "
+                f"this check off)")
 
 
 class EstimatePhase(_Handler):
@@ -378,13 +409,14 @@ class Session:
         (default 1: a reading twice as far out as anything demonstrated is a sensor fault or
         a unit error, not a new movement). ``None`` turns the check off.
     blas_threads : int or None
-        Threads the BLAS library may use while :meth:`step` runs (default 1; ``None``
+        Threads the BLAS library may use while the session is open (default 1; ``None``
         leaves them alone). One reading's products are small: beside other busy
         processes, a multi-threaded BLAS waits for a second core more than it computes
         (measured: 8 ms instead of 1.2 ms for one update with 24 observed DOFs on a loaded
-        2-core machine). On an idle machine the limit costs 10-40 us per step (switching
-        the thread count back and forth); it applies to the BLAS libraries loaded when the
-        session is created.
+        2-core machine). The limit is process-wide: it is set when the first such session
+        is created and the original thread counts come back when the last one is closed
+        (:meth:`close`, the end of a ``with`` block, or the session being garbage
+        collected). It applies to the BLAS libraries loaded when it is set.
 
     Attributes
     ----------
@@ -416,8 +448,9 @@ class Session:
         if blas_threads is not None:
             check_int(blas_threads, "blas_threads", minimum=1)
         self.blas_threads = blas_threads
-        self._blas = None if blas_threads is None else _blas_controller()
+        self._release: Callable[[], Any] | None = None
         self.model = model
+        self.n_observed = model.n_observed_dofs
         registry = None
         self.monitors = []
         for monitor in monitors:
@@ -438,6 +471,23 @@ class Session:
                                   Command(self), Safety(self), Issue(self)])
         self._prepare_command()
         self.reset()
+        if blas_threads is not None:
+            _BlasLimit.acquire(blas_threads)
+            self._release = weakref.finalize(self, _BlasLimit.release)
+
+    def close(self) -> None:
+        """Give back the BLAS thread limit (if this was the last limiting session open).
+
+        The session still works afterwards, with the threads the process has.
+        """
+        if self._release is not None:
+            self._release()
+
+    def __enter__(self) -> Session:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def reset(self) -> None:
         """Forget every reading: back to the prior, not halted, no command."""
@@ -481,12 +531,7 @@ class Session:
         -------
         StepResult
         """
-        context = StepContext(self, reading, phase, t, extras=dict(extras))
-        if self._blas is None:
-            ctx = self.pipeline.run(context)
-        else:
-            with self._blas.limit(limits=self.blas_threads):
-                ctx = self.pipeline.run(context)
+        ctx = self.pipeline.run(StepContext(self, reading, phase, t, extras=dict(extras)))
         if ctx.halted and not self.halted:
             self.halted, self.reason = True, ctx.reason
         if ctx.z is not None and t is not None:

@@ -18,7 +18,7 @@ def _phases(phases: Any) -> np.ndarray:
         arr = arr[None]
     if arr.ndim != 1:
         raise ValueError(f"expected phases of shape (n,), got an array of shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError("phases contain NaN or inf (expected finite numbers in [0, 1])")
     return arr
 
@@ -39,12 +39,17 @@ class _Basis:
         return f"{type(self).__name__}(n_basis={self.n_basis}, h={self.h:.3g}, " \
                f"normalize={self.normalize})"
 
+    def _values(self, phases: np.ndarray) -> np.ndarray:
+        """Values ``(n_phases, n_basis)`` before normalisation."""
+        raise NotImplementedError
+
     def _raw(self, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Values and derivatives, each ``(n_phases, n_basis)``, before normalisation."""
         raise NotImplementedError
 
     def __call__(self, phases: Any) -> np.ndarray:
         """Design matrix, shape ``(n_phases, n_basis)``."""
-        b, _ = self._raw(_phases(phases))
+        b = self._values(_phases(phases))
         if self.normalize:
             b = b / b.sum(axis=1, keepdims=True)
         return b
@@ -87,10 +92,13 @@ class GaussianBasis(_Basis):
         self.centers = np.linspace(0.0, 1.0, self.n_basis)
         self.h = self.width if self.width is not None else (1.0 / (self.n_basis - 1)) ** 2
 
-    def _raw(self, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _values(self, phases: np.ndarray) -> np.ndarray:
         diff = phases[:, None] - self.centers[None, :]
-        b = np.exp(-(diff**2) / (2.0 * self.h))  # eq. 3.12
-        return b, -diff / self.h * b
+        return np.exp(diff * diff * (-0.5 / self.h))  # eq. 3.12
+
+    def _raw(self, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        b = self._values(phases)
+        return b, -(phases[:, None] - self.centers[None, :]) / self.h * b
 
 
 class VonMisesBasis(_Basis):
@@ -117,9 +125,13 @@ class VonMisesBasis(_Basis):
         self.centers = np.arange(self.n_basis) / self.n_basis
         self.h = self.width if self.width is not None else (2.0 * np.pi / self.n_basis) ** 2
 
-    def _raw(self, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _values(self, phases: np.ndarray) -> np.ndarray:
         angle = 2.0 * np.pi * (phases[:, None] - self.centers[None, :])
-        b = np.exp((np.cos(angle) - 1.0) / self.h)  # eq. 3.13 times exp(-1/h)
+        return np.exp((np.cos(angle) - 1.0) / self.h)  # eq. 3.13 times exp(-1/h)
+
+    def _raw(self, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        b = self._values(phases)
+        angle = 2.0 * np.pi * (phases[:, None] - self.centers[None, :])
         return b, -2.0 * np.pi * np.sin(angle) / self.h * b
 
 

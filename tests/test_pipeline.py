@@ -196,15 +196,27 @@ def test_steps_run_with_the_blas_threads_limited(fitted, handover):
         seen.append(max(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"))
 
     spy.name = "spy"
+    def threads():
+        return max(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas")
+
     row = handover[0][10, :6]
-    session = fitted.session()
-    session.pipeline.insert(spy, before="condition")
-    session.step(row, phase=0.1)
+    outside = threads()
+    with fitted.session() as session:
+        session.pipeline.insert(spy, before="condition")
+        session.step(row, phase=0.1)
+        other = fitted.session()           # a second limiting session shares the limit
+        session.close()
+        assert threads() == 1               # ... and holds it
+        other.close()
+    assert threads() == outside
     free = fitted.session(blas_threads=None)
     free.pipeline.insert(spy, before="condition")
     free.step(row, phase=0.1)
-    outside = max(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas")
     assert seen == [1, outside]
+    dropped = fitted.session()
+    assert threads() == 1
+    del dropped                             # garbage collected: the limit is given back
+    assert threads() == outside
     with pytest.raises(ValueError, match="blas_threads must be an integer >= 1, got 0"):
         fitted.session(blas_threads=0)
 
