@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 
 if TYPE_CHECKING:
-    from .gaussian import LowRank
+    from .gaussian import BlockPosterior, LowRank, Regression
     from .pipeline import StepContext
 
 __all__ = [
@@ -20,6 +20,8 @@ __all__ = [
     "WeightMixture",
     "MixtureEstimator",
     "PhaseEstimate",
+    "FittedModel",
+    "as_fitted",
     "PhaseTracker",
     "PhaseEstimator",
     "Link",
@@ -156,14 +158,92 @@ class PhaseTracker(Protocol):
               phases: np.ndarray | None) -> np.ndarray: ...
 
 
+@dataclass(frozen=True)
+class FittedModel:
+    """What the plugins may read of a fitted model: one frozen object, built at fit time.
+
+    A phase estimator's ``start`` receives this (``InteractionPrimitives.fitted_``), never
+    the model itself, so no plugin depends on the model's private state.
+
+    Attributes
+    ----------
+    basis : Basis
+        The basis ``Phi`` (``N`` functions per DOF).
+    observed_prior : BlockPosterior
+        The prior over the observed agent's weights (``K`` components, ``M = P N``).
+    observation_noise : float
+        The reading noise variance ``alpha`` in use (eq. 3.22).
+    noise_scale : float
+        ``alpha`` over the weight fit's mean squared residual of the observed DOFs.
+    noise_correlation : float
+        The AR(1) correlation ``rho`` of the reading noise (:mod:`mixip.noise`).
+    lengths : ndarray of int, shape (n_demos,), or None
+        Readings per training demonstration (``None`` for a model file without them).
+    observed_weights : ndarray, shape (n_demos, M)
+        The training demonstrations' observed weights, DOF-major (eq. 3.4).
+    regression : Regression
+        The controlled weights given the observed ones (:class:`mixip.gaussian.Regression`).
+    observed_dofs, controlled_dofs : ndarray of int
+        Columns of the observed (``P``) and controlled (``Q``) DOFs.
+    dof_names : tuple of str
+        ``"agent[i]"`` name of every DOF.
+    random_state : Any
+        The model's ``random_state`` (seed for estimators that draw).
+    """
+
+    basis: Basis
+    observed_prior: BlockPosterior
+    observation_noise: float
+    noise_scale: float
+    noise_correlation: float
+    lengths: np.ndarray | None
+    observed_weights: np.ndarray
+    regression: Regression
+    observed_dofs: np.ndarray
+    controlled_dofs: np.ndarray
+    dof_names: tuple[str, ...]
+    random_state: Any = None
+
+    @property
+    def n_observed_dofs(self) -> int:
+        """``P``."""
+        return int(self.observed_dofs.size)
+
+    @property
+    def n_controlled_dofs(self) -> int:
+        """``Q``."""
+        return int(self.controlled_dofs.size)
+
+
+def as_fitted(model: Any) -> FittedModel:
+    """``model`` if it is a :class:`FittedModel`, else a fitted model's ``fitted_``.
+
+    Lets an estimator's ``start`` be called directly with an
+    :class:`~mixip.InteractionPrimitives` as well.
+
+    Raises
+    ------
+    ValueError
+        For anything else (naming what was given).
+    """
+    if isinstance(model, FittedModel):
+        return model
+    fitted = getattr(model, "fitted_", None)
+    if isinstance(fitted, FittedModel):
+        return fitted
+    raise ValueError(f"expected a fitted InteractionPrimitives or a mixip.interfaces."
+                     f"FittedModel, got {type(model).__name__}")
+
+
 class PhaseEstimator(Protocol):
     """Factory of :class:`PhaseTracker` objects for a fitted model.
 
-    ``start(model)`` returns a new tracker; the session calls it with the model only, and
-    an estimator may accept further keyword options (e.g. ``rng=``) for direct use.
+    ``start(fitted)`` returns a new tracker for a :class:`FittedModel`; the session calls
+    it with that only, and an estimator may accept further keyword options (e.g.
+    ``rng=``) for direct use. Call :func:`as_fitted` first to accept a model as well.
     """
 
-    def start(self, model: Any) -> PhaseTracker: ...  # noqa: D102
+    def start(self, fitted: FittedModel) -> PhaseTracker: ...  # noqa: D102
 
     def params(self) -> dict[str, Any]: ...  # noqa: D102
 

@@ -20,7 +20,7 @@ from .gaussian import (
     mixture_moments,
     trajectory_moments,
 )
-from .interfaces import Link, WeightMixture
+from .interfaces import FittedModel, Link, WeightMixture
 from .noise import CORRELATION_GRID, check_correlation, whiten
 from .prediction import Prediction
 from .registry import default_registries
@@ -116,6 +116,8 @@ class InteractionPrimitives:
     rest_tolerance_ : float or None
         The training demonstrations' :meth:`~mixip.DemonstrationSet.trim_rest` tolerance
         (``None``: untrimmed); :meth:`prepare` applies it to new recordings.
+    fitted_ : FittedModel
+        What the plugins read of the learned state (:class:`mixip.interfaces.FittedModel`).
     calibration_ : Calibration or None
         The variance scales of ``calibration="cv"``.
     covariance_floor_ : float or None
@@ -255,6 +257,7 @@ class InteractionPrimitives:
         if alpha is not None:
             self.observation_noise_ = alpha
         self.noise_correlation_ = rho
+        self._build_fitted()
         if self.calibration == "cv":
             self.calibration_ = cross_validated_calibration(
                 self, demos, labels_arr, rng=as_generator(self.random_state))
@@ -357,6 +360,17 @@ class InteractionPrimitives:
             np.array([c[o] for c in mixture.covariances]),
             np.log(mixture.weights), self.observed_dofs_.size,
             low_rank=None if low_rank is None else low_rank.take(self._obs_idx))
+
+    def _build_fitted(self) -> None:
+        """Set :attr:`fitted_`, the plugins' view of the learned state (after fit or load)."""
+        self.fitted_ = FittedModel(
+            basis=self.basis_, observed_prior=self.observed_prior_,
+            observation_noise=float(self.observation_noise_),
+            noise_scale=float(getattr(self, "noise_scale_", 1.0)),
+            noise_correlation=float(self.noise_correlation_), lengths=self.lengths_,
+            observed_weights=self.weights_[:, self._obs_idx], regression=self._regression,
+            observed_dofs=self.observed_dofs_, controlled_dofs=self.controlled_dofs_,
+            dof_names=tuple(self.dof_names_), random_state=self.random_state)
 
     def _restore_regularisation(self) -> None:
         """Set ``covariance_floor_`` and ``noise_scale_`` of a loaded model from its state.
@@ -466,7 +480,7 @@ class InteractionPrimitives:
     def _condition(self, observed_rows: Any, phases: Any) -> tuple[BlockPosterior, np.ndarray]:
         self._check_fitted("condition")
         rows = self._observed(observed_rows)
-        tracker = self.backends_["phase"][1].start(self)
+        tracker = self.backends_["phase"][1].start(self.fitted_)
         ph = tracker.batch(rows, None if phases is None else self._phases(phases))
         if ph.shape != (rows.shape[0],):
             raise ValueError(f"expected {rows.shape[0]} phases (one per observed row), "

@@ -420,4 +420,5 @@ def load_model(path: str | Path) -> InteractionPrimitives:
     model.noise_correlation_ = rho
     model.rest_tolerance_ = tolerance
     model._restore_regularisation()
+    model._build_fitted()
     return model

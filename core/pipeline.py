@@ -491,7 +491,7 @@ class Session:
 
     def reset(self) -> None:
         """Forget every reading: back to the prior, not halted, no command."""
-        self.tracker = self.model.backends_["phase"][1].start(self.model)
+        self.tracker = self.model.backends_["phase"][1].start(self.model.fitted_)
         self.posterior = self.prior
         self.previous_reading: tuple[np.ndarray, np.ndarray] | None = None
         self.halted = False

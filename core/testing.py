@@ -139,25 +139,30 @@ def _fitted_model(phase: Any = "known", **phase_params: Any):
 def check_phase_estimator(estimator: Any) -> None:
     """Check the :class:`~mixip.interfaces.PhaseEstimator` contract on a small model.
 
-    ``start(model)`` returns a tracker whose ``update`` returns a :class:`PhaseEstimate`
-    with a finite phase in [0, 1] (given the true phase, which estimators may ignore) and
-    whose ``batch`` returns one phase in [0, 1] per row; a constant signal gives no NaN.
+    ``start(fitted)`` (with the model's :class:`~mixip.interfaces.FittedModel`, as the
+    session calls it) returns a tracker whose ``update`` returns a :class:`PhaseEstimate`
+    with a finite phase in [0, 1] (given the true phase, which estimators may ignore) that
+    follows a whole demonstration to past its middle, and whose ``batch`` returns one phase
+    in [0, 1] per row; a constant signal gives no NaN.
     """
     name = type(estimator).__name__
     model, demos = _fitted_model()
-    tracker = estimator.start(model)
+    fitted = model.fitted_
+    tracker = estimator.start(fitted)
     traj, phases = demos[3][:, :2], demos.phases(3)
-    for reading, phase in zip(traj[:20], phases[:20], strict=True):
+    for reading, phase in zip(traj, phases, strict=True):
         est = tracker.update(reading, phase=float(phase), t=None, posterior=None)
         _require(isinstance(est, PhaseEstimate), f"{name} tracker.update must return a "
                  f"PhaseEstimate, got {type(est).__name__}")
         _require(0.0 <= est.phase <= 1.0 and np.isfinite(est.phase),
                  f"{name}: phase {est.phase} outside [0, 1]")
-    out = np.asarray(estimator.start(model).batch(traj[:20], phases[:20]))
+    _require(est.phase > 0.5, f"{name}: after a whole demonstration the phase is "
+             f"{est.phase:.3g} (expected past 0.5: does it follow the readings?)")
+    out = np.asarray(estimator.start(fitted).batch(traj[:20], phases[:20]))
     _require(out.shape == (20,), f"{name} tracker.batch must return shape (20,), got "
              f"{out.shape}")
     _require(bool(np.all((out >= 0) & (out <= 1))), f"{name}.batch phases outside [0, 1]")
-    flat = estimator.start(model)
+    flat = estimator.start(fitted)
     for i in range(10):
         est = flat.update(np.zeros(2), phase=i / 10, t=None, posterior=None)
         _require(bool(np.isfinite(est.phase)), f"{name}: constant signal gave phase NaN")
@@ -185,16 +190,29 @@ def check_safety_monitor(monitor: Any) -> None:
     """Check the :class:`~mixip.interfaces.SafetyMonitor` contract.
 
     ``check(context)`` returns ``None`` or a non-empty string for a normal step and never
-    raises.
+    raises (the session would turn an exception into a halt on every step).
     """
     name = type(monitor).__name__
     model, demos = _fitted_model()
     session = model.session(monitors=[monitor])
+    contexts = []
+
+    def keep(context: Any) -> None:
+        contexts.append(context)
+
+    keep.name = "conformance-spy"         # type: ignore[attr-defined]
+    session.pipeline.insert(keep, before="safety")
     traj, phases = demos[2][:, :2], demos.phases(2)
     for i in range(5):
-        result = session.step(traj[i], phase=float(phases[i]), t=0.01 * i)
-        _require(result.reason is None or (isinstance(result.reason, str) and result.reason),
-                 f"{name}.check must return None or a non-empty reason")
+        session.step(traj[i], phase=float(phases[i]), t=0.01 * i)
+        try:
+            reason = monitor.check(contexts[-1])
+        except Exception as exc:
+            raise AssertionError(f"{name}.check raised {type(exc).__name__} on a normal "
+                                 f"step: {exc}") from exc
+        _require(reason is None or (isinstance(reason, str) and reason),
+                 f"{name}.check must return None or a non-empty reason, got {reason!r}")
+        session.resume()
 
 
 _CHECKS = {"basis": check_basis, "mixture": check_mixture_estimator,
@@ -214,4 +232,14 @@ def check_registered(kind: str, name: str, **params: Any) -> None:
         params.setdefault("n_basis", 8)
     backend = registry.create(name, **params)
     _CHECKS.get(kind, check_safety_monitor)(backend)
+    params_of = getattr(backend, "params", None)
+    if callable(params_of):      # loading a model rebuilds its backends from params()
+        again = registry.create(name, **params_of())
+        _require(again.params() == params_of(), f"{kind} {name!r}: the factory called with "
+                 f"params() builds a backend whose params() differ: {again.params()!r} "
+                 f"instead of {params_of()!r}")
+        if kind == "basis":
+            grid = np.linspace(0.0, 1.0, 11)
+            _require(bool(np.array_equal(again(grid), backend(grid))),
+                     f"basis {name!r}: rebuilt from params() it evaluates differently")
 

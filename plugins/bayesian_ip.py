@@ -88,7 +88,7 @@ import numpy as np
 
 from mixip.gaussian import LOG_2PI, BlockPosterior, component_log_densities, logsumexp
 from mixip.hookspecs import hookimpl
-from mixip.interfaces import PhaseEstimate
+from mixip.interfaces import PhaseEstimate, as_fitted
 from mixip.validation import as_generator, check_int, check_positive_float
 
 __all__ = ["JointEKF", "JointEnsemble", "JointPhaseTracker", "BayesianIP", "EnsembleBIP",
@@ -537,9 +537,9 @@ def demonstrated_velocity_prior(model: Any, *, with_weights: bool = True
 
     Parameters
     ----------
-    model : InteractionPrimitives
-        A fitted model; ``model.lengths_`` (``(n_demos,)``), ``model.weights_``
-        (``(n_demos, n_weights)``) and ``model.observed_prior_`` are read.
+    model : FittedModel
+        Its ``lengths`` (``(n_demos,)``), ``observed_weights`` (``(n_demos, M)``) and
+        ``observed_prior`` are read.
     with_weights : bool
         Also return the covariances ``c_k`` (else ``cross`` is ``None``).
 
@@ -554,12 +554,13 @@ def demonstrated_velocity_prior(model: Any, *, with_weights: bool = True
     ValueError
         If a component has fewer than two demonstrations' worth of responsibility.
     """
-    lengths = getattr(model, "lengths_", None)
+    model = as_fitted(model)
+    lengths = model.lengths
     if lengths is None:
         return None
     v = 1.0 / (np.asarray(lengths, dtype=float) - 1.0)                   # (n,)
-    prior = model.observed_prior_
-    w = model.weights_[:, model._obs_idx]                                 # (n, M)
+    prior = model.observed_prior
+    w = model.observed_weights                                            # (n, M)
     resp = _demo_responsibilities(prior, w)                               # (n, K)
     n_k = resp.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):                  # checked below
@@ -652,8 +653,8 @@ class JointPhaseTracker:
 
     Parameters
     ----------
-    model : InteractionPrimitives
-        The fitted model.
+    model : FittedModel
+        The fitted model's plugin view.
     make_filter : callable
         ``make_filter()`` returns a fresh :class:`JointEKF` or :class:`JointEnsemble`
         started from the model's prior; called on construction and by :meth:`reset`.
@@ -842,18 +843,19 @@ class _JointEstimator:
         self.share_posterior = share_posterior
 
     def velocity_prior(self, model: Any) -> VelocityPrior:
-        """The initial velocity of every component for the fitted ``model``.
+        """The initial velocity of every component for a fitted model (or its ``fitted_``).
 
         :func:`demonstrated_velocity_prior` (with the covariances with the weights when
         ``velocity_weights``) unless ``expected_length`` is given or the model has no
-        ``lengths_``; then :func:`fixed_velocity_prior` with ``expected_length`` (150 when
+        ``lengths``; then :func:`fixed_velocity_prior` with ``expected_length`` (150 when
         ``None``) and ``velocity_spread``.
         """
+        model = as_fitted(model)
         learned = None if self.expected_length is not None else demonstrated_velocity_prior(
             model, with_weights=self.velocity_weights)
         if learned is not None:
             return learned
-        return fixed_velocity_prior(model.observed_prior_.means.shape[0],
+        return fixed_velocity_prior(model.observed_prior.means.shape[0],
                                     self.expected_length or DEFAULT_EXPECTED_LENGTH,
                                     self.velocity_spread)
 
@@ -954,15 +956,16 @@ class BayesianIP(_JointEstimator):
         self.n_velocities = check_int(n_velocities, "n_velocities", minimum=1)
 
     def start(self, model: Any) -> JointPhaseTracker:
-        """Return a fresh tracker for the fitted ``model``."""
+        """Return a fresh tracker for a :class:`~mixip.interfaces.FittedModel` (or a model)."""
+        model = as_fitted(model)
         velocity = self.velocity_prior(model)
-        prior, v_means, v_stds, cross = velocity_hypotheses(model.observed_prior_, velocity,
+        prior, v_means, v_stds, cross = velocity_hypotheses(model.observed_prior, velocity,
                                                             self.n_velocities)
         options = self._filter_options(velocity)
         # the weight fit's residual, whatever noise scale the model chose for conditioning
-        residual = model.observation_noise_ / getattr(model, "noise_scale_", 1.0)
+        residual = model.observation_noise / model.noise_scale
         return JointPhaseTracker(model, lambda: JointEKF(
-            prior, model.basis_, residual * self.noise_scale,
+            prior, model.basis, residual * self.noise_scale,
             initial_velocity=(v_means, v_stds), velocity_cross=cross, **options),
             self.n_velocities, share_posterior=self.share_posterior)
 
@@ -1031,23 +1034,24 @@ class EnsembleBIP(_JointEstimator):
 
     def start(self, model: Any, *, rng: np.random.Generator | int | None = None
               ) -> JointPhaseTracker:
-        """Return a fresh tracker for the fitted ``model``.
+        """Return a fresh tracker for a fitted model.
 
         Parameters
         ----------
-        model : InteractionPrimitives
-            The fitted model.
+        model : FittedModel or InteractionPrimitives
+            The fitted model (its :class:`~mixip.interfaces.FittedModel`).
         rng : numpy.random.Generator or int, optional
             The tracker's generator (or its seed); default from ``seed``, else from
-            ``model.random_state``.
+            the model's ``random_state``.
         """
+        model = as_fitted(model)
         if rng is None:
-            rng = self.seed if self.seed is not None else getattr(model, "random_state", None)
+            rng = self.seed if self.seed is not None else model.random_state
         generator = as_generator(rng)
         velocity = self.velocity_prior(model)
         options = self._filter_options(velocity)
         return JointPhaseTracker(model, lambda: JointEnsemble(
-            model.observed_prior_, model.basis_, model.observation_noise_ * self.noise_scale,
+            model.observed_prior, model.basis, model.observation_noise * self.noise_scale,
             n_members=self.n_members, rng=generator,
             initial_velocity=(velocity.means, np.sqrt(velocity.variances)),
             velocity_cross=velocity.cross, **options), share_posterior=self.share_posterior)

@@ -63,7 +63,7 @@ import numpy as np
 
 from mixip.gaussian import LOG_2PI, BlockPosterior, logsumexp
 from mixip.hookspecs import hookimpl
-from mixip.interfaces import PhaseEstimate
+from mixip.interfaces import PhaseEstimate, as_fitted
 
 from .bayesian_ip import (
     DEFAULT_EXPECTED_LENGTH,
@@ -306,15 +306,15 @@ class ParticlePhaseTracker:
             process_noise=(estimator.phase_noise * v0, estimator.velocity_noise * v0),
             resample=estimator.resample, ess_threshold=estimator.ess_threshold,
             roughening=estimator.roughening, velocity_bounds=self._velocity_bounds)
-        self._posterior = model.observed_prior_
-        self._prior_density = ReadingDensity(model.observed_prior_, model.basis_,
-                                             model.observation_noise_)
+        self._posterior = model.observed_prior
+        self._prior_density = ReadingDensity(model.observed_prior, model.basis,
+                                             model.observation_noise)
 
     def reset(self) -> None:
         """Back to the prior and the initial particle cloud (the generator continues)."""
         self.filter.reset(initial_phase=self._initial_phase,
                           initial_velocity=self._initial_velocity)
-        self._posterior = self.model.observed_prior_
+        self._posterior = self.model.observed_prior
 
     def update(self, reading: np.ndarray, *, phase: float | None = None,
                t: float | None = None, posterior: BlockPosterior | None = None
@@ -341,7 +341,7 @@ class ParticlePhaseTracker:
         z = np.asarray(reading, dtype=float)
         own = posterior is None
         post = self._posterior if own else posterior
-        alpha, basis = self.model.observation_noise_, self.model.basis_
+        alpha, basis = self.model.observation_noise, self.model.basis
         density = (self._prior_density if self._est.likelihood == "prior"
                    else ReadingDensity(post, basis, alpha))
         cache: dict[str, np.ndarray] = {}
@@ -465,8 +465,9 @@ class ParticlePhase:
         """The initial velocity for the fitted ``model`` (``reference`` and ``spread``).
 
         Learned from the demonstrations unless ``expected_length`` is given or the model
-        has no ``lengths_`` (see ``expected_length``).
+        has no ``lengths`` (see ``expected_length``).
         """
+        model = as_fitted(model)
         learned = None if self.expected_length is not None else demonstrated_velocity_prior(
             model, with_weights=False)
         if learned is not None:
@@ -475,8 +476,8 @@ class ParticlePhase:
                                     self.velocity_spread)
 
     def start(self, model: Any) -> ParticlePhaseTracker:
-        """Return a fresh tracker for the fitted ``model``."""
-        return ParticlePhaseTracker(model, self)
+        """Return a fresh tracker for a :class:`~mixip.interfaces.FittedModel` (or a model)."""
+        return ParticlePhaseTracker(as_fitted(model), self)
 
     def params(self) -> dict[str, Any]:
         """The constructor parameters (JSON-serialisable)."""
@@ -495,9 +496,9 @@ class DTWPhaseTracker:
 
     def __init__(self, model: Any, estimator: DTWPhase) -> None:
         self.model = model
-        prior = model.observed_prior_
+        prior = model.observed_prior
         self.reference_phases = np.linspace(0.0, 1.0, estimator.n_reference)
-        density = ReadingDensity(prior, model.basis_, model.observation_noise_)
+        density = ReadingDensity(prior, model.basis, model.observation_noise)
         # (K, n_ref, P) and (K, n_ref, P, P)
         self.references, self.covariances = density.moments(self.reference_phases)
         self._options = [{"window": estimator.window, "step_pattern": estimator.step_pattern,
@@ -520,14 +521,14 @@ class DTWPhaseTracker:
         if how == "mahalanobis":
             return {"covariance": covariance}
         if how == "auto":
-            return {"scale": np.sqrt(reference.var(axis=0) + self.model.observation_noise_)}
+            return {"scale": np.sqrt(reference.var(axis=0) + self.model.observation_noise)}
         return {}
 
     def reset(self) -> None:
         """Forget the prefix."""
         for dtw in self.dtws:
             dtw.reset()
-        self._posterior = self.model.observed_prior_
+        self._posterior = self.model.observed_prior
         self._last = None
 
     def update(self, reading: np.ndarray, *, phase: float | None = None,
@@ -560,9 +561,9 @@ class DTWPhaseTracker:
         per_component = np.array([dtw.update(z) for dtw in self.dtws])
         best = 0
         if per_component.size > 1:                 # one component needs no selection
-            phis = self.model.basis_(per_component)
+            phis = self.model.basis(per_component)
             self._posterior = _condition_per_component(self._posterior, phis, z,
-                                                       self.model.observation_noise_)
+                                                       self.model.observation_noise)
             best = int(np.argmax(self._posterior.log_weights))
         estimate = float(per_component[best])
         velocity = float("nan") if self._last is None else estimate - self._last
@@ -580,14 +581,14 @@ class DTWPhaseTracker:
         """
         rows = _readings(self.model, observed_rows)
         self.reset()
-        prior = self.model.observed_prior_
-        alpha = self.model.observation_noise_
+        prior = self.model.observed_prior
+        alpha = self.model.observation_noise
         if phases is not None:
             given = _given_phases(phases, rows.shape[0])
             for row in rows:
                 for dtw in self.dtws:
                     dtw.update(row)
-            self._posterior = prior.condition_batch(self.model.basis_(given), rows, alpha)
+            self._posterior = prior.condition_batch(self.model.basis(given), rows, alpha)
             self._last = float(given[-1]) if given.size else None
             return given
         if rows.shape[0] == 0:
@@ -597,7 +598,7 @@ class DTWPhaseTracker:
             aligned.append(open_end_dtw(rows, ref, self.reference_phases, **options)[0])
             single = BlockPosterior(prior.means[k:k + 1], prior.covs[k:k + 1],
                                     prior.log_weights[k:k + 1], prior.n_dofs)
-            parts.append(single.condition_batch(self.model.basis_(aligned[-1]), rows, alpha))
+            parts.append(single.condition_batch(self.model.basis(aligned[-1]), rows, alpha))
         self._posterior = BlockPosterior(np.concatenate([p.means for p in parts]),
                                          np.concatenate([p.covs for p in parts]),
                                          np.concatenate([p.log_weights for p in parts]),
@@ -660,8 +661,8 @@ class DTWPhase:
         self.scale = _check_choice(scale, "scale", ("mahalanobis", "auto", "none"))
 
     def start(self, model: Any) -> DTWPhaseTracker:
-        """Return a fresh tracker for the fitted ``model``."""
-        return DTWPhaseTracker(model, self)
+        """Return a fresh tracker for a :class:`~mixip.interfaces.FittedModel` (or a model)."""
+        return DTWPhaseTracker(as_fitted(model), self)
 
     def params(self) -> dict[str, Any]:
         """The constructor parameters (JSON-serialisable)."""

@@ -1,8 +1,7 @@
 """The joint phase-weight estimators ``bip`` (EKF) and ``ensemble`` (ensemble Kalman filter)."""
 
-import copy
+import dataclasses
 import json
-import types
 
 import numpy as np
 import pytest
@@ -464,8 +463,7 @@ def test_velocity_prior_needs_two_demonstrations_per_component(model):
     far = mixip.gaussian.BlockPosterior(
         np.vstack([prior.means, prior.means + 1e3]), np.repeat(prior.covs, 2, axis=0),
         np.log([0.5, 0.5]), prior.n_dofs)
-    fake = types.SimpleNamespace(lengths_=model.lengths_, weights_=model.weights_,
-                                 _obs_idx=model._obs_idx, observed_prior_=far)
+    fake = dataclasses.replace(model.fitted_, observed_prior=far)
     with pytest.raises(ValueError, match="every mixture component needs at least two "
                                          "demonstrations to learn its velocity prior"):
         demonstrated_velocity_prior(fake)
@@ -474,8 +472,7 @@ def test_velocity_prior_needs_two_demonstrations_per_component(model):
 @pytest.mark.parametrize("cls", [BayesianIP, EnsembleBIP])
 def test_model_without_lengths_keeps_the_fixed_prior(model, cls):
     """A model loaded from an older file (no lengths_): N(1/149, (0.3/149)^2)."""
-    old = copy.copy(model)
-    old.lengths_ = None
+    old = dataclasses.replace(model.fitted_, lengths=None)
     prior = cls().velocity_prior(old)
     assert prior.cross is None and prior.reference == 1.0 / 149.0
     np.testing.assert_array_equal(prior.variances, (0.3 / 149.0) ** 2)

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 from conftest import stream_phase_errors
@@ -290,6 +292,5 @@ def test_particle_fixed_velocity_prior(data):
     model = _particle_model(data, seed=0)
     given = ParticlePhase(expected_length=101.0).velocity_prior(model)
     assert (given.reference, given.spread) == (0.01, pytest.approx(0.003))
-    model.lengths_ = None
-    old = ParticlePhase().velocity_prior(model)
+    old = ParticlePhase().velocity_prior(dataclasses.replace(model.fitted_, lengths=None))
     assert (old.reference, old.spread) == (1.0 / 149.0, pytest.approx(0.3 / 149.0))

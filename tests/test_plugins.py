@@ -193,3 +193,57 @@ def test_unregistered_backend_objects_work_but_cannot_be_saved(handover, tmp_pat
         handover.subset(range(10)))
     with pytest.raises(ValueError, match="cannot save a model whose basis is an unregistered"):
         model.save(tmp_path / "m.npz")
+
+
+def test_no_plugin_reads_a_private_attribute_of_the_model():
+    """Plugins see the model only through mixip.interfaces.FittedModel and public names."""
+    import ast
+    from pathlib import Path
+
+    import mixip.plugins
+
+    offences = []
+    for path in sorted(Path(mixip.plugins.__file__).parent.glob("*.py")):
+        source = path.read_text()
+        for node in ast.walk(ast.parse(source)):
+            if isinstance(node, ast.Attribute) and node.attr.startswith("_") \
+                    and not node.attr.startswith("__"):
+                owner = ast.get_source_segment(source, node.value) or ""
+                if "model" in owner or "session" in owner:
+                    offences.append(f"{path.name}:{node.lineno}: {owner}.{node.attr}")
+    assert offences == []
+
+
+def test_sessions_start_phase_estimators_with_the_fitted_view(fitted):
+    import copy
+    import dataclasses
+
+    from mixip.interfaces import FittedModel, as_fitted
+
+    seen = []
+    known = fitted.backends_["phase"][1]
+
+    class Spy:
+        def start(self, model):
+            seen.append(model)
+            return known.start(model)
+
+        def params(self):
+            return {}
+
+    spied = copy.copy(fitted)
+    spied.backends_ = {**fitted.backends_, "phase": ("spy", Spy())}
+    spied.session().step(np.zeros(6), phase=0.5)
+    spied.predict(np.zeros((2, 6)), phases=[0.1, 0.2])
+    view = fitted.fitted_
+    assert len(seen) == 2 and all(s is view for s in seen)
+    assert isinstance(view, FittedModel) and as_fitted(fitted) is view
+    assert view.observation_noise == fitted.observation_noise_
+    assert view.noise_correlation == fitted.noise_correlation_
+    np.testing.assert_array_equal(view.observed_weights, fitted.weights_[:, fitted._obs_idx])
+    assert view.n_observed_dofs == 6 and view.dof_names == tuple(fitted.dof_names_)
+    with pytest.raises(ValueError, match="expected a fitted InteractionPrimitives or a "
+                                         "mixip.interfaces.FittedModel, got int"):
+        as_fitted(3)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        view.observation_noise = 1.0
