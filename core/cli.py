@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -116,6 +117,10 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--only", default=None, metavar="GROUPS",
                    help="comma-separated groups of the table (default: all of them, or none "
                         "with --plots)")
+    b.add_argument("--data", default=None, metavar="DIR",
+                   help="folder of recorded data sets (e.g. DIR/coppelia_ur5_reach) for the "
+                        "rows on recorded data; default $MIXIP_DATA; without either those "
+                        "rows are left out")
     b.add_argument("--plots", default=None, metavar="DIR",
                    help="write figures of the mixtures vs the number of components K into "
                         "DIR (created if missing; only files it wrote are replaced) and print "
@@ -418,16 +423,18 @@ def _bench(args: argparse.Namespace, out: Callable[[str], None]) -> int:
     else:
         groups = () if args.plots else GROUPS
     if args.plots:
-        from .bench_plots import check_plots
+        from .bench.plots import check_plots
 
         check_plots(args.plots)            # a bad folder or no matplotlib: fail before any run
+    if args.data is not None and not os.path.isdir(args.data):
+        raise FileNotFoundError(f"--data '{args.data}' is not a folder")
     rows = run_benchmarks(repeats=args.repeats, quick=args.quick, progress=progress,
-                          groups=groups)
+                          groups=groups, data_dir=args.data)
     if groups or args.json:
         out(json.dumps([r.as_dict() for r in rows], indent=2) if args.json
             else format_table(rows))
     if args.plots:
-        from .bench_plots import format_sweeps, write_plots
+        from .bench.plots import format_sweeps, write_plots
 
         sweeps, paths = write_plots(args.plots, quick=args.quick, repeats=args.repeats,
                                     say=progress or (lambda _m: None))
@@ -438,7 +445,7 @@ def _bench(args: argparse.Namespace, out: Callable[[str], None]) -> int:
 
 
 def _demo(args: argparse.Namespace, out: Callable[[str], None]) -> int:
-    from .demo import run_demo
+    from .bench.demo import run_demo
 
     run_demo(args.out, plot=not args.no_plot, seed=args.seed, say=out)
     return 0
@@ -459,8 +466,6 @@ def main(argv: Sequence[str] | None = None, *, out: Callable[[str], None] = prin
     except BrokenPipeError:
         # the reader stopped (``mixip predict ... | head``): not an error; point stdout at
         # devnull so that the interpreter's final flush does not fail again
-        import os
-
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
 

@@ -11,6 +11,7 @@ __all__ = [
     "as_finite_array",
     "check_int",
     "check_positive_float",
+    "check_range",
     "check_phase",
     "as_generator",
 ]
@@ -68,6 +69,20 @@ def check_positive_float(value: Any, name: str, *, allow_zero: bool = False) -> 
     if not ok or value < 0 or (value == 0 and not allow_zero):
         bound = ">= 0" if allow_zero else "> 0"
         raise ValueError(f"{name} must be a finite number {bound}, got {value!r}")
+    return float(value)
+
+
+def check_range(value: Any, name: str, low: float, high: float = np.inf, *,
+                open_low: bool = False) -> float:
+    """Return ``value`` as a ``float`` if it is a finite number in ``[low, high]``.
+
+    With ``open_low`` the interval is ``(low, high]``.
+    """
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and np.isfinite(value)
+    if not ok or value < low or value > high or (open_low and value == low):
+        bracket = "(" if open_low else "["
+        raise ValueError(f"{name} must be a finite number in {bracket}{low}, {high}], "
+                         f"got {value!r}")
     return float(value)
 
 

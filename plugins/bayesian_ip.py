@@ -80,7 +80,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from numbers import Real
 from statistics import NormalDist
 from typing import Any
 
@@ -89,7 +88,7 @@ import numpy as np
 from mixip.gaussian import LOG_2PI, BlockPosterior, component_log_densities, logsumexp
 from mixip.hookspecs import hookimpl
 from mixip.interfaces import PhaseEstimate, as_fitted
-from mixip.validation import as_generator, check_int, check_positive_float
+from mixip.validation import as_generator, check_int, check_positive_float, check_range
 
 __all__ = ["JointEKF", "JointEnsemble", "JointPhaseTracker", "BayesianIP", "EnsembleBIP",
            "VelocityPrior", "demonstrated_velocity_prior", "fixed_velocity_prior",
@@ -806,16 +805,6 @@ class JointPhaseTracker:
 DEFAULT_EXPECTED_LENGTH = 150.0
 
 
-def _check_range(value: Any, name: str, low: float, high: float = np.inf, *,
-                 open_low: bool = False) -> float:
-    ok = isinstance(value, Real) and not isinstance(value, bool) and np.isfinite(value)
-    if not ok or value < low or value > high or (open_low and value == low):
-        bracket = "(" if open_low else "["
-        raise ValueError(f"{name} must be a finite number in {bracket}{low}, {high}], "
-                         f"got {value!r}")
-    return float(value)
-
-
 class _JointEstimator:
     """Parameters shared by ``bip`` and ``ensemble`` (validated on construction)."""
 
@@ -823,15 +812,15 @@ class _JointEstimator:
                  velocity_weights: bool, min_speed: float, max_speed: float,
                  initial_phase_std: float, phase_noise: float, velocity_noise: float,
                  noise_scale: float, share_posterior: bool) -> None:
-        self.expected_length = None if expected_length is None else _check_range(
+        self.expected_length = None if expected_length is None else check_range(
             expected_length, "expected_length", 1.0, open_low=True)
         self.velocity_spread = check_positive_float(velocity_spread, "velocity_spread",
                                                     allow_zero=True)
         if not isinstance(velocity_weights, bool):
             raise ValueError(f"velocity_weights must be True or False, got {velocity_weights!r}")
         self.velocity_weights = velocity_weights
-        self.min_speed = _check_range(min_speed, "min_speed", 0.0, 1.0)
-        self.max_speed = _check_range(max_speed, "max_speed", 1.0)
+        self.min_speed = check_range(min_speed, "min_speed", 0.0, 1.0)
+        self.max_speed = check_range(max_speed, "max_speed", 1.0)
         self.initial_phase_std = check_positive_float(initial_phase_std, "initial_phase_std",
                                                       allow_zero=True)
         self.phase_noise = check_positive_float(phase_noise, "phase_noise", allow_zero=True)

@@ -18,6 +18,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from mixip.gaussian import logsumexp
+
 from .resampling import RESAMPLERS
 
 Resampler = Callable[[np.ndarray, np.random.Generator], np.ndarray]
@@ -181,7 +183,7 @@ class PhaseParticleFilter:
             log_weights = np.full(self._n, -np.log(self._n))
             self._n_uniform_fallbacks += 1
         else:
-            log_weights -= _logsumexp(log_weights)
+            log_weights -= logsumexp(log_weights)
         self._set_log_weights(log_weights)
         self._n_updates += 1
         if self.ess < self._ess_threshold * self._n:
@@ -296,12 +298,6 @@ class PhaseParticleFilter:
     def _clip(self, particles: np.ndarray) -> None:
         """Clip phases to [0, 1] and velocities to ``velocity_bounds``, in place."""
         np.clip(particles, self._lower, self._upper, out=particles)
-
-
-def _logsumexp(values: np.ndarray) -> float:
-    """``log(sum(exp(values)))`` for values with at least one finite entry."""
-    peak = values.max()
-    return float(peak + np.log(np.sum(np.exp(values - peak))))
 
 
 def _positive_int(value: int, name: str) -> int:

@@ -56,7 +56,6 @@ phase belongs to.
 from __future__ import annotations
 
 import functools
-from numbers import Integral, Real
 from typing import Any
 
 import numpy as np
@@ -64,6 +63,7 @@ import numpy as np
 from mixip.gaussian import LOG_2PI, BlockPosterior, logsumexp
 from mixip.hookspecs import hookimpl
 from mixip.interfaces import PhaseEstimate, as_fitted
+from mixip.validation import check_int, check_range
 
 from .bayesian_ip import (
     DEFAULT_EXPECTED_LENGTH,
@@ -272,22 +272,6 @@ def _check_choice(value: Any, name: str, choices: tuple[str, ...]) -> str:
     return value
 
 
-def _check_number(value: Any, name: str, low: float, high: float = np.inf, *,
-                  open_low: bool = False) -> float:
-    ok = isinstance(value, Real) and not isinstance(value, bool) and np.isfinite(value)
-    if not ok or value < low or value > high or (open_low and value == low):
-        bracket = "(" if open_low else "["
-        raise ValueError(f"{name} must be a finite number in {bracket}{low}, {high}], "
-                         f"got {value!r}")
-    return float(value)
-
-
-def _check_int(value: Any, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, Integral) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
 # --------------------------------------------------------------------------- particle
 class ParticlePhaseTracker:
     """Per-session state of :class:`ParticlePhase` (see the module docstring)."""
@@ -444,21 +428,21 @@ class ParticlePhase:
                  velocity_noise: float = 0.2, resample: str = "systematic",
                  ess_threshold: float = 0.5, roughening: float = 0.2,
                  likelihood: str = "prior", seed: int | None = 0) -> None:
-        self.n_particles = _check_int(n_particles, "n_particles", 1)
-        self.expected_length = None if expected_length is None else _check_number(
+        self.n_particles = check_int(n_particles, "n_particles", minimum=1)
+        self.expected_length = None if expected_length is None else check_range(
             expected_length, "expected_length", 1.0, open_low=True)
-        self.velocity_spread = _check_number(velocity_spread, "velocity_spread", 0.0)
-        self.min_speed = _check_number(min_speed, "min_speed", 0.0, 1.0)
-        self.max_speed = _check_number(max_speed, "max_speed", 1.0)
-        self.initial_phase_std = _check_number(initial_phase_std, "initial_phase_std", 0.0)
-        self.phase_noise = _check_number(phase_noise, "phase_noise", 0.0)
-        self.velocity_noise = _check_number(velocity_noise, "velocity_noise", 0.0)
+        self.velocity_spread = check_range(velocity_spread, "velocity_spread", 0.0)
+        self.min_speed = check_range(min_speed, "min_speed", 0.0, 1.0)
+        self.max_speed = check_range(max_speed, "max_speed", 1.0)
+        self.initial_phase_std = check_range(initial_phase_std, "initial_phase_std", 0.0)
+        self.phase_noise = check_range(phase_noise, "phase_noise", 0.0)
+        self.velocity_noise = check_range(velocity_noise, "velocity_noise", 0.0)
         self.resample = _check_choice(resample, "resample", tuple(sorted(RESAMPLERS)))
-        self.ess_threshold = _check_number(ess_threshold, "ess_threshold", 0.0, 1.0)
-        self.roughening = _check_number(roughening, "roughening", 0.0)
+        self.ess_threshold = check_range(ess_threshold, "ess_threshold", 0.0, 1.0)
+        self.roughening = check_range(roughening, "roughening", 0.0)
         self.likelihood = _check_choice(likelihood, "likelihood", ("prior", "posterior"))
         if seed is not None:
-            seed = _check_int(seed, "seed", 0)
+            seed = check_int(seed, "seed", minimum=0)
         self.seed = seed
 
     def velocity_prior(self, model: Any) -> VelocityPrior:
@@ -652,11 +636,11 @@ class DTWPhase:
     def __init__(self, n_reference: int = 200, *, step_pattern: str = "asymmetric",
                  max_step: int = 4, window: float | None = None,
                  scale: str = "mahalanobis") -> None:
-        self.n_reference = _check_int(n_reference, "n_reference", 2)
+        self.n_reference = check_int(n_reference, "n_reference", minimum=2)
         self.step_pattern = _check_choice(step_pattern, "step_pattern", STEP_PATTERNS)
-        self.max_step = _check_int(max_step, "max_step", 1)
+        self.max_step = check_int(max_step, "max_step", minimum=1)
         if window is not None:
-            window = _check_number(window, "window", 0.0, 1.0, open_low=True)
+            window = check_range(window, "window", 0.0, 1.0, open_low=True)
         self.window = window
         self.scale = _check_choice(scale, "scale", ("mahalanobis", "auto", "none"))
 

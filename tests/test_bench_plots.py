@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import mixip
-import mixip.bench_plots as bp
-from mixip.bench_mixtures import _responsibility_rows, responsibility_case
+import mixip.bench.plots as bp
+from mixip.bench.mixtures import _responsibility_rows, responsibility_case
 from mixip.cli import main
 
 TINY = bp.SweepSettings(n_tasks=(3,), ks=(1, 3), train_per_task=8, test_per_task=3,

@@ -6,10 +6,10 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from .bench import median_step_time
-from .datasets import synthetic_handover
-from .evaluation import score_held_out
-from .model import InteractionPrimitives
+from ..datasets import synthetic_handover
+from ..evaluation import score_held_out
+from ..model import InteractionPrimitives
+from . import median_step_time
 
 __all__ = ["run_demo"]
 
@@ -86,7 +86,7 @@ def _plot(model: InteractionPrimitives, test, out_dir: Path) -> Path:
     except ImportError as exc:
         raise RuntimeError("the plot needs matplotlib: pip install 'mixip[plot]' "
                            "(or run with --no-plot)") from exc
-    from .plotting import plot_prediction
+    from ..plotting import plot_prediction
 
     out_dir.mkdir(parents=True, exist_ok=True)
     traj, phases = test[0], test.phases(0)

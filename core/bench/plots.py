@@ -40,12 +40,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .agents import DemonstrationSet
-from .bench import median_time
-from .datasets import synthetic_handover
-from .gaussian import cholesky
-from .model import InteractionPrimitives
-from .validation import check_int
+from ..agents import DemonstrationSet
+from ..datasets import synthetic_handover
+from ..gaussian import cholesky
+from ..model import InteractionPrimitives
+from ..validation import check_int
+from . import median_time
 
 __all__ = ["SweepSettings", "KSweep", "FULL", "QUICK", "FIGURES", "DATA_FILE",
            "sweep_components", "plot_sweeps", "prepare_plot_dir", "check_plots", "write_plots",

@@ -13,11 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from .bench import BenchRow, median_time
-from .datasets import synthetic_handover
-from .gaussian import BlockPosterior, LowRank
-from .interfaces import WeightMixture
-from .model import InteractionPrimitives
+from ..datasets import synthetic_handover
+from ..gaussian import BlockPosterior, LowRank
+from ..interfaces import WeightMixture
+from ..model import InteractionPrimitives
+from . import BenchRow, median_time
 
 __all__ = ["benchmark_rows", "ResponsibilityCase", "responsibility_case"]
 
@@ -178,7 +178,7 @@ def benchmark_rows(repeats: int = 7, quick: bool = False,
     say("mixtures: recognition and hard vs soft on the 3-task handover")
     train = synthetic_handover(60, n_tasks=3, rng=2)
     demos = train.demonstrations()
-    from .agents import DemonstrationSet
+    from ..agents import DemonstrationSet
 
     unlabelled = DemonstrationSet(list(demos), demos.agents)
     test = synthetic_handover(30, n_tasks=3, rng=102)

@@ -13,10 +13,9 @@ reading and the number of runs whose phase error exceeds 0.2 (the phase is lost)
 
 - Synthetic handover: 40 training and 50 held-out demonstrations (5 with ``quick``).
 - Recorded two-UR5 reaching (``coppelia_ur5_reach``, 150 training and 50 held-out, 10
-  with ``quick``; rest rows trimmed), only when the folder is found: in the directory
-  named by the environment variable ``MIXIP_SHARED_DATA``, else in ``../shared/data``
-  beside the project's source tree. The rows are left out otherwise; nothing else depends
-  on the data.
+  with ``quick``; rest rows trimmed), only when the folder of recorded data sets is given:
+  ``data_dir`` (``mixip bench --data DIR``), else the environment variable
+  ``MIXIP_DATA``. The rows are left out otherwise; nothing else depends on the data.
 
 The update time of each filter is measured on its own (median over repeats). The backends
 are built by registry name only: core never imports ``mixip.plugins``.
@@ -32,12 +31,12 @@ from typing import Any
 
 import numpy as np
 
-from .agents import Agent
-from .bench import BenchRow
-from .datasets import synthetic_handover
-from .loading import load_demonstrations
-from .model import InteractionPrimitives
-from .registry import default_registries
+from ..agents import Agent
+from ..datasets import synthetic_handover
+from ..loading import load_demonstrations
+from ..model import InteractionPrimitives
+from ..registry import default_registries
+from . import BenchRow
 
 __all__ = ["benchmark_rows", "recorded_data_folder"]
 
@@ -50,14 +49,19 @@ ESTIMATORS: dict[str, tuple[str, dict[str, Any] | None]] = {
 _LOST = 0.2
 _OBSERVED = slice(0, 6)
 _CONTROLLED = slice(6, 12)
-DATA_ENV = "MIXIP_SHARED_DATA"
+DATA_ENV = "MIXIP_DATA"
 _UR5 = "coppelia_ur5_reach"
 
 
-def recorded_data_folder(name: str = _UR5) -> Path | None:
-    """The recorded data set ``name`` if present (see the module docstring), else ``None``."""
-    bases = [Path(os.environ[DATA_ENV])] if os.environ.get(DATA_ENV) else []
-    bases.append(Path(__file__).resolve().parent.parent.parent / "shared" / "data")
+def recorded_data_folder(name: str = _UR5, data_dir: str | Path | None = None
+                         ) -> Path | None:
+    """The recorded data set ``name`` under ``data_dir`` (else ``$MIXIP_DATA``), or ``None``.
+
+    Never a path derived from where mixip is installed.
+    """
+    bases = [Path(data_dir).expanduser()] if data_dir is not None else []
+    if os.environ.get(DATA_ENV):
+        bases.append(Path(os.environ[DATA_ENV]).expanduser())
     for base in bases:
         if (base / name).is_dir():
             return base / name
@@ -159,10 +163,12 @@ def _synthetic_rows(quick: bool, say: Callable[[str], None]
     return rows, models, data.trajectories[45][:, _OBSERVED]
 
 
-def _recorded_rows(quick: bool, say: Callable[[str], None]) -> list[BenchRow]:
-    folder = recorded_data_folder()
+def _recorded_rows(quick: bool, say: Callable[[str], None],
+                   data_dir: str | Path | None) -> list[BenchRow]:
+    folder = recorded_data_folder(_UR5, data_dir)
     if folder is None:
-        say(f"recorded data {_UR5} not found (set {DATA_ENV}); its rows are left out")
+        say(f"recorded data {_UR5} not found (give --data DIR or set {DATA_ENV}); its rows "
+            f"are left out")
         return []
     agents = [Agent("UR5l", 6), Agent("UR5c", 6)]
     demos = load_demonstrations(folder, agents, trim_rest=1e-4)
@@ -212,7 +218,8 @@ def _update_rows(models: dict[str, InteractionPrimitives], readings: np.ndarray,
     return rows
 
 
-def benchmark_rows(repeats: int, quick: bool, say: Callable[[str], None]) -> list[BenchRow]:
+def benchmark_rows(repeats: int, quick: bool, say: Callable[[str], None],
+                   data_dir: str | Path | None = None) -> list[BenchRow]:
     """Accuracy and speed of the phase estimators in the online session.
 
     Parameters
@@ -224,6 +231,8 @@ def benchmark_rows(repeats: int, quick: bool, say: Callable[[str], None]) -> lis
         Five (ten recorded) held-out demonstrations instead of fifty, fewer filter sizes.
     say : callable
         Called with a line of text before each group of cases.
+    data_dir : str or Path, optional
+        Folder holding ``coppelia_ur5_reach`` (default ``$MIXIP_DATA``).
 
     Returns
     -------
@@ -236,5 +245,5 @@ def benchmark_rows(repeats: int, quick: bool, say: Callable[[str], None]) -> lis
     rows, models, readings = _synthetic_rows(quick, say)
     say("filter update times")
     rows += _update_rows(models, readings, max(3, repeats // 2) if quick else repeats, quick)
-    rows += _recorded_rows(quick, say)
+    rows += _recorded_rows(quick, say, data_dir)
     return rows

@@ -17,12 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from .agents import Agent, DemonstrationSet
-from .bench import BenchRow
-from .evaluation import HeldOutScore, score_held_out
-from .interfaces import WeightMixture
-from .loading import load_demonstrations
-from .model import InteractionPrimitives
+from ..agents import Agent, DemonstrationSet
+from ..evaluation import HeldOutScore, score_held_out
+from ..interfaces import WeightMixture
+from ..loading import load_demonstrations
+from ..model import InteractionPrimitives
+from . import BenchRow
 
 __all__ = ["REGULARISERS", "benchmark_rows"]
 
@@ -59,7 +59,7 @@ REGULARISERS: dict[str, dict[str, Any]] = {
 
 def _sets(quick: bool, data_dir: Path | None
           ) -> list[tuple[str, DemonstrationSet, DemonstrationSet]]:
-    from .family import benchmark_family
+    from ..family import benchmark_family
 
     names = ["few"] if quick else None
     sets = [(m.name, m.train, DemonstrationSet(m.test, m.train.agents))
@@ -84,12 +84,17 @@ def _fit(train: DemonstrationSet, **kwargs: Any) -> InteractionPrimitives:
                                  **kwargs).fit(train)
 
 
-def benchmark_rows(repeats: int, quick: bool, say: Callable[[str], None]) -> list[BenchRow]:
-    """Rows of the ``family`` group (``repeats`` is unused: nothing here is timed)."""
-    from .bench_phase import recorded_data_folder
+def benchmark_rows(repeats: int, quick: bool, say: Callable[[str], None],
+                   data_dir: str | Path | None = None) -> list[BenchRow]:
+    """Rows of the ``family`` group (``repeats`` is unused: nothing here is timed).
+
+    The recorded UR5 reaches join the family when found under ``data_dir`` (else
+    ``$MIXIP_DATA``).
+    """
+    from .phase import recorded_data_folder
 
     del repeats
-    folder = recorded_data_folder()
+    folder = recorded_data_folder(data_dir=data_dir)
     rows: list[BenchRow] = []
     for name, train, test in _sets(quick, None if folder is None else folder.parent):
         say(f"family member {name}: {len(REGULARISERS)} regularisers, {len(test)} held out")

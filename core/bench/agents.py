@@ -19,10 +19,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .bench import BenchRow, dense_kalman_update, median_step_time, median_time
-from .chain import link_weight_indices
-from .datasets import synthetic_bucket_brigade, synthetic_handover
-from .model import InteractionPrimitives
+from ..chain import link_weight_indices
+from ..datasets import synthetic_bucket_brigade, synthetic_handover
+from ..model import InteractionPrimitives
+from . import BenchRow, dense_kalman_update, median_step_time, median_time
 
 __all__ = ["benchmark_rows", "AGENT_COUNTS", "STRATEGIES"]
 
@@ -135,7 +135,7 @@ def _anomaly_rows(quick: bool) -> list[BenchRow]:
     deviations (in a random direction, in the predicted covariance's metric) is injected
     and counts as caught when the monitor flags that reading or the next.
     """
-    from .registry import default_registries
+    from ..registry import default_registries
 
     data = synthetic_handover(50 if quick else 60, rng=0)
     rng = np.random.default_rng(1)

@@ -13,16 +13,17 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .datasets import synthetic_handover
-from .evaluation import score_held_out
-from .model import InteractionPrimitives
+from ..datasets import synthetic_handover
+from ..evaluation import score_held_out
+from ..model import InteractionPrimitives
 
 if TYPE_CHECKING:
-    from .pipeline import Session
+    from ..pipeline import Session
 
 __all__ = ["BenchRow", "run_benchmarks", "format_table", "median_time", "median_step_time",
            "dense_kalman_update"]
@@ -213,7 +214,8 @@ GROUPS = ("core", "family", "mixtures", "phase", "agents")
 
 def run_benchmarks(*, repeats: int = 7, quick: bool = False,
                    progress: Callable[[str], None] | None = None,
-                   groups: tuple[str, ...] = GROUPS) -> list[BenchRow]:
+                   groups: tuple[str, ...] = GROUPS,
+                   data_dir: str | Path | None = None) -> list[BenchRow]:
     """Run the benchmark cases of ``groups`` and return the table rows.
 
     Parameters
@@ -226,10 +228,14 @@ def run_benchmarks(*, repeats: int = 7, quick: bool = False,
         Called with a line of text before each group of cases.
     groups : tuple of str
         Any of ``"core"`` (conditioning, fitting, import, accuracy), ``"family"`` (the
-        covariance regularisers on the benchmark family, :mod:`mixip.bench_family`),
+        covariance regularisers on the benchmark family, :mod:`mixip.bench.family`),
         ``"mixtures"``,
         ``"phase"`` (phase estimators) and ``"agents"`` (one-to-all vs one-to-one on the
         bucket brigade).
+    data_dir : str or Path, optional
+        Folder of recorded data sets (e.g. ``coppelia_ur5_reach``) for the ``family`` and
+        ``phase`` rows on recorded data; default ``$MIXIP_DATA``; without either those
+        rows are left out.
     """
     say = progress or (lambda _msg: None)
     unknown = sorted(set(groups) - set(GROUPS))
@@ -241,19 +247,19 @@ def run_benchmarks(*, repeats: int = 7, quick: bool = False,
     if "core" in groups:
         rows += _core_rows(repeats, say)
     if "family" in groups:
-        from .bench_family import benchmark_rows as family_rows
+        from .family import benchmark_rows as family_rows
 
-        rows += family_rows(repeats, quick, say)
+        rows += family_rows(repeats, quick, say, data_dir)
     if "mixtures" in groups:
-        from .bench_mixtures import benchmark_rows
+        from .mixtures import benchmark_rows
 
         rows += benchmark_rows(repeats, quick, say)
     if "phase" in groups:
-        from .bench_phase import benchmark_rows as phase_rows
+        from .phase import benchmark_rows as phase_rows
 
-        rows += phase_rows(repeats, quick, say)
+        rows += phase_rows(repeats, quick, say, data_dir)
     if "agents" in groups:
-        from .bench_agents import benchmark_rows as agent_rows
+        from .agents import benchmark_rows as agent_rows
 
         rows += agent_rows(repeats, quick, say)
     return rows
