@@ -4,6 +4,8 @@ import pytest
 import mixip
 from mixip.datasets import synthetic_handover
 
+pytest_plugins = ["pytester"]
+
 
 @pytest.fixture(scope="session")
 def handover():

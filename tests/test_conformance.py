@@ -24,12 +24,10 @@ def test_bases_conform_over_sizes(basis, n_basis, normalize):
     check_basis(REGS.basis.create(basis, n_basis=n_basis, normalize=normalize))
 
 
-@pytest.mark.parametrize("basis", [n for k, n in CASES if k == "basis"])
-@pytest.mark.parametrize("mixture", [n for k, n in CASES if k == "mixture"])
-@pytest.mark.parametrize("strategy", [n for k, n in CASES if k == "strategy"])
-def test_backend_combinations_fit_and_predict(basis, mixture, strategy, handover):
-    model = mixip.InteractionPrimitives(observed="leader", basis=basis, n_basis=8,
-                                        mixture=mixture, strategy=strategy, random_state=0)
+@pytest.mark.mixip_backends("basis", "mixture", "strategy")
+def test_backend_combinations_fit_and_predict(backends, handover):
+    model = mixip.InteractionPrimitives(observed="leader", n_basis=8, random_state=0,
+                                        **backends)
     model.fit(handover.subset(range(30)))
     traj = handover[35]
     ph = handover.phases(35)

@@ -132,8 +132,14 @@ def test_cli_lists_third_party_plugins(third_party):
 HEAVY = {"sklearn", "statsmodels", "matplotlib", "pybullet", "filterpy", "mcap", "joblib"}
 
 
+_PACKAGES = {"core": "mixip", "plugins": "mixip.plugins", "simulators": "mixip.simulators",
+             "sensors": "mixip.sensors"}
+
+
 def _imports(path: Path):
     """(module imported, whether at module top level) for every import in a file."""
+    folders = path.relative_to(ROOT).parts[:-1]
+    package = [*_PACKAGES[folders[0]].split("."), *folders[1:]]
     tree = ast.parse(path.read_text())
     top = set(map(id, tree.body))
     for node in ast.walk(tree):
@@ -142,8 +148,8 @@ def _imports(path: Path):
                 yield alias.name, id(node) in top
         elif isinstance(node, ast.ImportFrom):
             if node.level:
-                yield ("mixip." + (node.module or "")) if path.parent.name == "core" else (
-                    "mixip.plugins." + (node.module or "")), id(node) in top
+                base = package[:len(package) - node.level + 1]
+                yield ".".join([*base, *([node.module] if node.module else [])]), id(node) in top
             else:
                 yield node.module or "", id(node) in top
 
@@ -156,7 +162,7 @@ def test_layering(folder):
         "simulators": ("mixip.plugins",),
         "sensors": ("mixip.plugins",),
     }[folder]
-    for path in (ROOT / folder).glob("*.py"):
+    for path in (ROOT / folder).rglob("*.py"):
         for module, at_top in _imports(path):
             assert not module.startswith(forbidden), f"{path.name} imports {module}"
             if at_top:
