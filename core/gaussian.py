@@ -459,12 +459,75 @@ class Regression:
         return cls(means[:, obs_idx].copy(), means[:, ctl_idx].copy(), np.array(gains),
                    np.array(resid))
 
+    def predict_at(self, phi: np.ndarray, posterior: BlockPosterior
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """The controlled DOFs at one phase: means ``(K, Q)``, covariances ``(K, Q, Q)``.
+
+        With ``Phi_c = I_Q kron phi^T`` (``phi`` the basis row, shape ``(N,)``): mean
+        ``Phi_c mu_c + (Phi_c A) (m - mu_o)`` and covariance
+        ``Phi_c S Phi_c^T + (Phi_c A) V (Phi_c A)^T`` (noise-free), equal to
+        :func:`trajectory_moments` of :meth:`predict` at that phase. Through ``Phi_c A``
+        (``(Q, M)``) a point costs ``O(K Q M^2)`` instead of ``O(K Mc^3)``: the online
+        command's path.
+        """
+        gain_blocks, mean_c, resid_pairs, (p_i, p_j), (n_i, n_j) = self._point_form(phi.size)
+        proj = phi @ gain_blocks                                       # (K, Q, M)
+        delta = posterior.means - self.mean_o
+        means = mean_c @ phi + (proj @ delta[:, :, None])[:, :, 0]
+        k, q = means.shape
+        upper = resid_pairs @ (phi[n_i] * phi[n_j])                    # phi^T S_pq phi, p <= q
+        covs = np.empty((k, q, q))
+        covs[:, p_i, p_j] = upper
+        covs[:, p_j, p_i] = upper
+        spread = proj @ posterior.covs @ proj.transpose(0, 2, 1)
+        covs += 0.5 * (spread + spread.transpose(0, 2, 1))
+        return means, covs
+
+    def _point_form(self, n_b: int) -> tuple:
+        """``A`` and ``S`` arranged for :meth:`predict_at` (computed once per basis size)."""
+        cache = self.__dict__.setdefault("_point_cache", {})
+        if n_b not in cache:
+            k, mc, m = self.gain.shape
+            q = mc // n_b
+            cache[n_b] = (self.gain.reshape(k, q, n_b, m), self.mean_c.reshape(k, q, n_b),
+                          _residual_pairs(self.residual_cov, q, n_b), np.triu_indices(q),
+                          np.triu_indices(n_b))
+        return cache[n_b]
+
     def predict(self, posterior: BlockPosterior) -> tuple[np.ndarray, np.ndarray]:
         """Means ``(K, Mc)`` and covariances ``(K, Mc, Mc)`` of ``w_c`` given the posterior."""
         delta = posterior.means - self.mean_o
         means = self.mean_c + np.einsum("kcm,km->kc", self.gain, delta)
         covs = self.residual_cov + self.gain @ posterior.covs @ self.gain.transpose(0, 2, 1)
         return means, 0.5 * (covs + covs.transpose(0, 2, 1))
+
+
+def _residual_pairs(residual_cov: np.ndarray, q: int, n_b: int) -> np.ndarray:
+    """The residual covariance arranged for ``phi^T S_pq phi`` over DOF pairs ``p <= q``.
+
+    ``phi^T S_pq phi = sum_{n <= m} phi_n phi_m (S[p n, q m] + S[p m, q n]) / (1 + [n = m])``:
+    with the pair products ``phi_n phi_m`` (``n <= m``) one product of shape
+    ``(K, Q (Q + 1) / 2, N (N + 1) / 2)`` gives the upper triangle of the command's residual
+    covariance, a quarter of the reads of the full ``(K, Q N Q N)`` contraction.
+
+    Parameters
+    ----------
+    residual_cov : ndarray, shape (K, Q N, Q N)
+    q, n_b : int
+        ``Q`` and ``N``.
+
+    Returns
+    -------
+    ndarray, shape (K, Q (Q + 1) / 2, N (N + 1) / 2), C-contiguous
+    """
+    k = residual_cov.shape[0]
+    blocks = residual_cov.reshape(k, q, n_b, q, n_b).transpose(0, 1, 3, 2, 4)  # [k,p,q,n,m]
+    p_i, p_j = np.triu_indices(q)
+    n_i, n_j = np.triu_indices(n_b)
+    upper = blocks[:, p_i, p_j]                                     # (K, Q2, N, N)
+    pairs = upper[:, :, n_i, n_j] + upper[:, :, n_j, n_i]
+    pairs[:, :, n_i == n_j] *= 0.5
+    return np.ascontiguousarray(pairs)
 
 
 def trajectory_moments(phis: np.ndarray, means: np.ndarray, covs: np.ndarray, n_dofs: int, *,

@@ -521,20 +521,38 @@ class InteractionPrimitives:
         at_arr = np.linspace(0.0, 1.0, 100) if at is None else self._phases(at, "at")
         phis = self.basis_(at_arr)
         w_means, w_covs = self._regression.predict(posterior)
-        if self.calibration_ is not None:
-            root = np.repeat(np.sqrt(self.calibration_.at(phase)), self.basis_.n_basis)
-            w_covs = w_covs * root[None, :, None] * root[None, None, :]
+        w_covs = self._calibrated(w_covs, phase, repeat=self.basis_.n_basis)
         q = self.n_controlled_dofs
         comp_means, comp_covs = trajectory_moments(phis, w_means, w_covs, q)
         resp = posterior.responsibilities
-        if self.prediction == "hard" or resp.shape[0] == 1:
-            best = int(np.argmax(resp))
-            mean, cov = comp_means[best], comp_covs[best]
-        else:
-            mean, cov = mixture_moments(resp, comp_means, comp_covs)
+        mean, cov = self._combined(resp, comp_means, comp_covs)
         names = tuple(self.dof_names_[d] for d in self.controlled_dofs_)
         return Prediction(at_arr, mean, cov, phase, resp, comp_means, comp_covs, w_means,
                           w_covs, phis, self.observation_noise_, self.prediction, names)
+
+    def _calibrated(self, covs: np.ndarray, phase: float, *, repeat: int = 1) -> np.ndarray:
+        """``covs`` (``(..., Q r, Q r)``) scaled by ``calibration="cv"`` at ``phase``.
+
+        Each controlled DOF's rows and columns (``repeat`` of them: 1 for trajectories,
+        ``N`` for weights) are scaled by the square root of its calibrated variance
+        scale; without a calibration ``covs`` is returned as it is.
+        """
+        if self.calibration_ is None:
+            return covs
+        root = np.repeat(np.sqrt(self.calibration_.at(phase)), repeat)
+        return covs * root[:, None] * root[None, :]
+
+    def _combined(self, responsibilities: np.ndarray, means: np.ndarray, covs: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """The prediction from the components' moments (``(K, ...)``).
+
+        The most probable component for ``prediction="hard"`` (or a single component),
+        else the moment-matched mixture (:func:`mixip.gaussian.mixture_moments`).
+        """
+        if self.prediction == "hard" or responsibilities.shape[0] == 1:
+            best = int(np.argmax(responsibilities))
+            return means[best], covs[best]
+        return mixture_moments(responsibilities, means, covs)
 
     def with_phase(self, phase: Any, phase_params: dict | None = None
                    ) -> InteractionPrimitives:

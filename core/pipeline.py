@@ -178,34 +178,6 @@ class Pipeline:
         return context
 
 
-def _residual_pairs(residual_cov: np.ndarray, q: int, n_b: int) -> np.ndarray:
-    """The residual covariance arranged for ``phi^T S_pq phi`` over DOF pairs ``p <= q``.
-
-    ``phi^T S_pq phi = sum_{n <= m} phi_n phi_m (S[p n, q m] + S[p m, q n]) / (1 + [n = m])``:
-    with the pair products ``phi_n phi_m`` (``n <= m``) one product of shape
-    ``(K, Q (Q + 1) / 2, N (N + 1) / 2)`` gives the upper triangle of the command's residual
-    covariance, a quarter of the reads of the full ``(K, Q N Q N)`` contraction.
-
-    Parameters
-    ----------
-    residual_cov : ndarray, shape (K, Q N, Q N)
-    q, n_b : int
-        ``Q`` and ``N``.
-
-    Returns
-    -------
-    ndarray, shape (K, Q (Q + 1) / 2, N (N + 1) / 2), C-contiguous
-    """
-    k = residual_cov.shape[0]
-    blocks = residual_cov.reshape(k, q, n_b, q, n_b).transpose(0, 1, 3, 2, 4)  # [k,p,q,n,m]
-    p_i, p_j = np.triu_indices(q)
-    n_i, n_j = np.triu_indices(n_b)
-    upper = blocks[:, p_i, p_j]                                     # (K, Q2, N, N)
-    pairs = upper[:, :, n_i, n_j] + upper[:, :, n_j, n_i]
-    pairs[:, :, n_i == n_j] *= 0.5
-    return np.ascontiguousarray(pairs)
-
-
 class _BlasLimit:
     """One process-wide BLAS thread limit, held while any session that asked for it is open.
 
@@ -469,7 +441,6 @@ class Session:
         self.prior = model.observed_prior_
         self.pipeline = Pipeline([ValidateReading(self), EstimatePhase(self), Condition(self),
                                   Command(self), Safety(self), Issue(self)])
-        self._prepare_command()
         self.reset()
         if blas_threads is not None:
             _BlasLimit.acquire(blas_threads)
@@ -544,55 +515,21 @@ class Session:
                           self.reason, t)
 
     # ----------------------------------------------------------- command maths
-    def _prepare_command(self) -> None:
-        m = self.model
-        reg = m._regression
-        q = m.n_controlled_dofs
-        n_b = m.basis_.n_basis
-        k = reg.gain.shape[0]
-        self._gain_blocks = reg.gain.reshape(k, q, n_b, -1)            # (K, Q, N, M)
-        self._mean_c = reg.mean_c.reshape(k, q, n_b)
-        self._dof_pairs = np.triu_indices(q)
-        self._basis_pairs = np.triu_indices(n_b)
-        self._resid_pairs = _residual_pairs(reg.residual_cov, q, n_b)
-
     def command_at(self, phase: float, *, basis_row: np.ndarray | None = None
                    ) -> tuple[np.ndarray, np.ndarray]:
         """Predicted mean ``(Q,)`` and covariance ``(Q, Q)`` of the controlled DOFs at ``phase``.
 
-        Uses ``Phi_c A`` (shape ``(Q, M)``) instead of the full weight covariance, so a
-        command costs ``O(K Q M^2)`` rather than ``O(K Mc^3)``. ``basis_row`` (shape
-        ``(N,)``), when given, is the basis at ``phase`` already evaluated by the caller.
-        With ``calibration="cv"`` the covariance is scaled as in
-        :meth:`InteractionPrimitives.predict_from`, at the observed phase
-        ``phase - lookahead``.
+        The maths of :meth:`mixip.gaussian.Regression.predict_at` (through ``Phi_c A``, so
+        a command costs ``O(K Q M^2)`` rather than ``O(K Mc^3)``), then the calibration and
+        the mixing of :meth:`InteractionPrimitives.predict_from`; the calibration is taken
+        at the observed phase ``phase - lookahead``. ``basis_row`` (shape ``(N,)``), when
+        given, is the basis at ``phase`` already evaluated by the caller.
         """
         m = self.model
         phi = m.basis_(np.array([phase]))[0] if basis_row is None else basis_row
-        post = self.posterior
-        reg = m._regression
-        proj = phi @ self._gain_blocks                                 # (K, Q, M)
-        means = self._mean_c @ phi + np.einsum("kqm,km->kq", proj, post.means - reg.mean_o)
-        k, q, n_b = self._mean_c.shape
-        n_i, n_j = self._basis_pairs
-        upper = self._resid_pairs @ (phi[n_i] * phi[n_j])             # phi^T S_pq phi, p <= q
-        covs = np.empty((k, q, q))
-        p_i, p_j = self._dof_pairs
-        covs[:, p_i, p_j] = upper
-        covs[:, p_j, p_i] = upper
-        spread = proj @ post.covs @ proj.transpose(0, 2, 1)
-        covs = covs + 0.5 * (spread + spread.transpose(0, 2, 1))
-        if m.calibration_ is not None:
-            root = np.sqrt(m.calibration_.at(max(phase - self.lookahead, 0.0)))
-            covs = covs * root[None, :, None] * root[None, None, :]
-        resp = post.responsibilities
-        if m.prediction == "hard" or resp.shape[0] == 1:
-            best = int(np.argmax(resp))
-            return means[best], covs[best]
-        mean = resp @ means
-        dev = means - mean
-        cov = np.einsum("k,kpq->pq", resp, covs + dev[:, :, None] * dev[:, None, :])
-        return mean, cov
+        means, covs = m._regression.predict_at(phi, self.posterior)
+        covs = m._calibrated(covs, max(phase - self.lookahead, 0.0))
+        return m._combined(self.posterior.responsibilities, means, covs)
 
     def predict(self, at: Any = None) -> Prediction:
         """Prediction of the controlled agents from everything observed so far."""

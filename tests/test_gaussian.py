@@ -211,3 +211,26 @@ def test_component_log_densities_equal_scipy():
     np.testing.assert_allclose(got, expected, rtol=1e-12)
     with pytest.raises(np.linalg.LinAlgError, match="the prior covariance is not positive"):
         component_log_densities(x, means, -covs, "prior covariance")
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), k=st.integers(1, 3), p=st.integers(1, 3),
+       q=st.integers(1, 3), n=st.integers(2, 5), phase=st.floats(0.0, 1.0))
+def test_a_point_of_the_regression_equals_the_trajectory_moments(seed, k, p, q, n, phase):
+    """``Regression.predict_at`` (the online command) = eq. 3.15 on ``Regression.predict``."""
+    rng = np.random.default_rng(seed)
+    d = p + q
+    means = rng.standard_normal((k, d * n))
+    covs = np.array([random_spd(rng, d * n) for _ in range(k)])
+    obs = np.arange(p * n)
+    ctl = np.arange(p * n, d * n)
+    reg = Regression.from_joint(means, covs, obs, ctl)
+    post = BlockPosterior(rng.standard_normal((k, p * n)),
+                          np.array([random_spd(rng, p * n, 0.1) for _ in range(k)]),
+                          np.log(np.full(k, 1.0 / k)), p)
+    phi = GaussianBasis(n)(np.array([phase]))
+    point_means, point_covs = reg.predict_at(phi[0], post)
+    traj_means, traj_covs = trajectory_moments(phi, *reg.predict(post), q)
+    np.testing.assert_allclose(point_means, traj_means[:, 0], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(point_covs, traj_covs[:, 0], rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(point_covs, point_covs.transpose(0, 2, 1))
