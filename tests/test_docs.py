@@ -21,6 +21,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import mixip
@@ -97,6 +98,68 @@ def test_page_code_blocks_run(page, tmp_path, monkeypatch):
         except Exception as exc:  # pragma: no cover - the message is the point
             pytest.fail(f"docs/{page}, block at line {line_no} raised "
                         f"{type(exc).__name__}: {exc}\n\n{code}")
+
+
+OTHER_PAGES = ("README.md", "docs/thesis-api.md", "docs/plugins.md")
+
+
+def test_every_page_with_python_is_run():
+    pages = [ROOT / "README.md", *sorted(DOCS.glob("*.md"))]
+    with_code = {str(p.relative_to(ROOT)) for p in pages
+                 if code_blocks(p.read_text(encoding="utf-8"))}
+    run = {f"docs/{p}" for p in RUNNABLE_PAGES} | set(OTHER_PAGES)
+    assert with_code <= run, f"pages whose examples no test runs: {sorted(with_code - run)}"
+
+
+def _user_files(folder: Path) -> None:
+    """What the other pages' examples assume a user has: recordings and the worked plugin."""
+    import mixip.datasets
+
+    data = mixip.datasets.synthetic_handover(200, rng=0)
+    (folder / "recordings").mkdir()
+    (folder / "data").mkdir()
+    for i, traj in enumerate(data.trajectories):
+        np.savetxt(folder / "data" / f"jointAngles{i}.txt", traj)
+        if i < 20:
+            np.savetxt(folder / "recordings" / f"demo_{i}.txt", traj)
+    ep_name, module_path, module_code = _plugin_example()
+    package, _, module = module_path.rpartition(".")
+    (folder / package).mkdir()
+    (folder / package / "__init__.py").write_text("")
+    (folder / package / f"{module}.py").write_text(module_code)
+    dist = folder / "mixip_mybasis-0.1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: mixip-mybasis\n"
+                                   "Version: 0.1.0\n")
+    (dist / "entry_points.txt").write_text(f"[mixip]\n{ep_name} = {module_path}\n")
+
+
+@pytest.mark.parametrize("page", OTHER_PAGES)
+def test_every_other_page_runs_with_a_users_files(page, tmp_path, monkeypatch):
+    """The examples of the other pages run too, beside the files they say a user has."""
+    blocks = [b for b in code_blocks((ROOT / page).read_text(encoding="utf-8"))
+              if not b[2]]
+    assert blocks, f"{page} has no python blocks"
+    _user_files(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delenv(DISABLE_AUTOLOAD_ENV, raising=False)
+    importlib.invalidate_caches()
+    default_registries(refresh=True)
+    namespace = {"__name__": "__main__"}
+    try:
+        for line_no, code, _ in blocks:
+            try:
+                exec(compile(code, f"{page}:{line_no}", "exec"), namespace)
+            except Exception as exc:  # pragma: no cover - the message is the point
+                pytest.fail(f"{page}, block at line {line_no} raised "
+                            f"{type(exc).__name__}: {exc}\n\n{code}")
+    finally:
+        monkeypatch.undo()
+        for name in [m for m in sys.modules if m == "mypkg" or m.startswith("mypkg.")]:
+            del sys.modules[name]
+        importlib.invalidate_caches()
+        default_registries(refresh=True)
 
 
 def test_code_block_extraction():
