@@ -211,3 +211,20 @@ def test_with_phase_refuses_a_calibrated_model(handover):
         model.with_phase("bip")
     with pytest.raises(mixip.NotFittedError, match="before with_phase"):
         mixip.InteractionPrimitives("leader").with_phase("bip")
+
+
+@pytest.mark.parametrize("phase", [0.0, 1.0])
+def test_the_prior_mean_does_not_droop_at_the_ends(handover, phase):
+    """The demo plot's predicted mean drooped at phase 1 with the raw basis (eq. 3.12): at
+    the ends only half of the bumps remain and their sum falls. The default (normalised)
+    basis ends where the demonstrations do; the raw one falls short by a wide margin."""
+    train = handover.subset(range(40))
+    end = np.mean([traj[0 if phase == 0.0 else -1] for traj in train], axis=0)
+    errors = {}
+    for normalize in (True, False):
+        model = mixip.InteractionPrimitives(observed="leader", n_basis=15,
+                                            basis_params={"normalize": normalize}).fit(train)
+        mean, _ = model.trajectory_distribution([phase])
+        errors[normalize] = float(np.max(np.abs(mean[0] - end)))
+    assert errors[True] < 0.01
+    assert errors[False] > 3 * errors[True]
