@@ -86,7 +86,6 @@ from typing import Any
 import numpy as np
 
 from mixip.gaussian import LOG_2PI, BlockPosterior, component_log_densities, logsumexp
-from mixip.hookspecs import hookimpl
 from mixip.interfaces import PhaseEstimate, as_fitted
 from mixip.validation import as_generator, check_int, check_positive_float, check_range
 
@@ -1048,13 +1047,3 @@ class EnsembleBIP(_JointEstimator):
     def params(self) -> dict[str, Any]:
         """The constructor parameters (JSON-serialisable)."""
         return {"n_members": self.n_members, **super().params(), "seed": self.seed}
-
-
-@hookimpl
-def mixip_register_phase_estimators(registry) -> None:
-    """Register the joint phase-weight estimators ``bip`` and ``ensemble``."""
-    registry.add("bip", BayesianIP,
-                 description="EKF over phase, velocity and weights (Campbell & Ben Amor 2017)")
-    registry.add("ensemble", EnsembleBIP,
-                 description="ensemble Kalman filter over phase, velocity and weights "
-                             "(Campbell et al. 2019)")

@@ -37,7 +37,6 @@ from typing import Any
 import numpy as np
 
 from mixip.gaussian import LowRank
-from mixip.hookspecs import hookimpl
 from mixip.interfaces import WeightMixture
 from mixip.regularisation import check_floor, resolved_floor
 from mixip.validation import check_int
@@ -377,12 +376,3 @@ class MPPCAWeights(_Selecting):
         padded = np.array([np.pad(f, ((0, 0), (0, width - f.shape[1]))) for f in factors])
         return WeightMixture(alphas / alphas.sum(), np.array(means), np.array(covs),
                              LowRank(np.array(noise), padded))
-
-
-@hookimpl
-def mixip_register_mixtures(registry) -> None:
-    """Register the GMM and mixture-of-PPCA estimators."""
-    registry.add("gmm", GaussianMixtureWeights,
-                 description="Gaussian mixture over the weights by EM (Algorithm 1)")
-    registry.add("mppca", MPPCAWeights,
-                 description="mixture of probabilistic PCA over the weights (Algorithm 3)")

@@ -57,6 +57,12 @@ class GaussianWeights:
 
 @hookimpl
 def mixip_register_mixtures(registry) -> None:
-    """Register the built-in weight distributions."""
+    """Register the built-in weight distributions (this module is the template of the kind)."""
+    from .mixture_models import GaussianMixtureWeights, MPPCAWeights  # they import this one
+
     registry.add("gaussian", GaussianWeights,
                  description="one Gaussian over the weights (one per task label if given)")
+    registry.add("gmm", GaussianMixtureWeights,
+                 description="Gaussian mixture over the weights by EM (Algorithm 1)")
+    registry.add("mppca", MPPCAWeights,
+                 description="mixture of probabilistic PCA over the weights (Algorithm 3)")

@@ -1,6 +1,9 @@
-"""Phase estimators that infer the phase from the readings: ``particle`` and ``dtw``.
+"""The phase estimators: every one mixip registers (the template of the kind).
 
-Both implement :class:`~mixip.interfaces.PhaseEstimator`: ``start(model)`` returns a
+``known`` takes the phase the caller gives with each reading; ``particle`` and ``dtw``
+(below) infer it from the readings; ``bip`` and ``ensemble`` filter the phase jointly with
+the weights (their maths is :mod:`mixip.plugins.bayesian_ip`). Each implements
+:class:`~mixip.interfaces.PhaseEstimator`: ``start(fitted)`` returns a
 per-session tracker whose ``update(reading, ...)`` returns a
 :class:`~mixip.interfaces.PhaseEstimate` and whose ``batch(rows, None)`` returns the phase
 of every row of a prefix (used by ``InteractionPrimitives.predict(rows, phases=None)``).
@@ -63,10 +66,12 @@ import numpy as np
 from mixip.gaussian import LOG_2PI, BlockPosterior, logsumexp
 from mixip.hookspecs import hookimpl
 from mixip.interfaces import PhaseEstimate, as_fitted
-from mixip.validation import check_int, check_range
+from mixip.validation import check_int, check_phase, check_range
 
 from .bayesian_ip import (
     DEFAULT_EXPECTED_LENGTH,
+    BayesianIP,
+    EnsembleBIP,
     VelocityPrior,
     demonstrated_velocity_prior,
     fixed_velocity_prior,
@@ -75,7 +80,8 @@ from .dtw import STEP_PATTERNS, OpenEndDTW, open_end_dtw
 from .particle_filter import PhaseParticleFilter
 from .resampling import RESAMPLERS
 
-__all__ = ["ParticlePhase", "ParticlePhaseTracker", "DTWPhase", "DTWPhaseTracker",
+__all__ = ["KnownPhase", "KnownPhaseTracker", "ParticlePhase", "ParticlePhaseTracker",
+           "DTWPhase", "DTWPhaseTracker",
            "ReadingDensity", "observation_log_likelihood"]
 
 
@@ -270,6 +276,44 @@ def _check_choice(value: Any, name: str, choices: tuple[str, ...]) -> str:
     if value not in choices:
         raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
     return value
+
+
+# ------------------------------------------------------------------------------ known
+class KnownPhaseTracker:
+    """Per-session state of :class:`KnownPhase`: it passes the given phases through."""
+
+    def __init__(self) -> None:
+        self.last_phase: float | None = None
+
+    def update(self, reading: np.ndarray, *, phase: float | None = None,
+               t: float | None = None, posterior: Any = None) -> PhaseEstimate:
+        """Return the given ``phase`` (one number in [0, 1]), with its velocity per reading."""
+        if phase is None:
+            raise ValueError("the 'known' phase estimator needs the phase of every reading: "
+                             "call step(reading, phase=...) or choose phase='particle'")
+        value = check_phase(phase, "phase")
+        velocity = float("nan") if self.last_phase is None else value - self.last_phase
+        self.last_phase = value
+        return PhaseEstimate(value, 0.0, velocity)
+
+    def batch(self, observed_rows: np.ndarray, phases: np.ndarray | None) -> np.ndarray:
+        """Return ``phases`` (required) clamped to [0, 1], shape ``(n_steps,)``."""
+        if phases is None:
+            raise ValueError("phases=None needs a phase estimator; this model uses "
+                             "phase='known', so pass phases= (one per observed row)")
+        return np.clip(np.asarray(phases, dtype=float), 0.0, 1.0)
+
+
+class KnownPhase:
+    """The phase of every reading is given by the caller (e.g. from a clock or a marker)."""
+
+    def start(self, model: Any) -> KnownPhaseTracker:
+        """Return a fresh tracker."""
+        return KnownPhaseTracker()
+
+    def params(self) -> dict[str, Any]:
+        """No parameters."""
+        return {}
 
 
 # --------------------------------------------------------------------------- particle
@@ -656,8 +700,14 @@ class DTWPhase:
 
 @hookimpl
 def mixip_register_phase_estimators(registry) -> None:
-    """Register the particle-filter and DTW phase estimators."""
+    """Register the built-in phase estimators (this module is the template of the kind)."""
+    registry.add("known", KnownPhase, description="phases given by the caller")
     registry.add("particle", ParticlePhase,
                  description="particle filter over phase and velocity (thesis §3.1.4)")
     registry.add("dtw", DTWPhase,
                  description="open-end DTW against each component's mean trajectory")
+    registry.add("bip", BayesianIP,
+                 description="EKF over phase, velocity and weights (Campbell & Ben Amor 2017)")
+    registry.add("ensemble", EnsembleBIP,
+                 description="ensemble Kalman filter over phase, velocity and weights "
+                             "(Campbell et al. 2019)")
