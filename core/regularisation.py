@@ -272,12 +272,11 @@ def cross_validated_regularisation(trajectories: Sequence[np.ndarray], weights: 
     (:func:`prefix_prediction_errors` on the whitened prefix). The search is by
     coordinates: every pair of ``floors`` and ``noise_scales`` at ``correlations[0]``, then
     every pair of the other ``correlations`` and ``noise_scales`` at the floor that won.
-    Each candidate is scored by its worst mean log error relative to the best candidate at
-    each fraction (so no fraction is given up for another, and the large errors of short
-    prefixes do not decide alone); among the candidates within one standard error of the
-    paired held-out differences (plus :data:`TIE`, 1 %) of the best at every fraction, the
-    simplest (smallest correlation, then floor, then scale) wins, so regularisation the
-    held-out error cannot tell from less is not paid for in bias.
+    Each candidate is scored by its worst log error relative to the best candidate at each
+    fraction (so no fraction is given up for another, and the large errors of short
+    prefixes do not decide alone); among the candidates within :data:`TIE` (1 %) of the
+    best score the simplest (smallest correlation, then floor, then scale) wins, so
+    regularisation the held-out error cannot tell from less is not paid for in bias.
 
     Parameters
     ----------
@@ -353,55 +352,37 @@ def _cross_validate(trajectories: Sequence[np.ndarray], weights: np.ndarray, bas
             splits.append((train.mean(axis=0), regularised_covariance(train, 0.0),
                            np.flatnonzero((folds == k) & (groups == lab))[:per_fold]))
 
-    def held_out_log_errors(rho: float, grid_f: np.ndarray, grid_s: np.ndarray
-                            ) -> np.ndarray:
-        """Log squared errors per held-out demonstration, candidate and fraction."""
+    def held_out_errors(rho: float, grid_f: np.ndarray, grid_s: np.ndarray) -> np.ndarray:
         per_demo = []
         for mean, cov, test in splits:
             stats = [prefix_stats(trajectories[i], basis, obs_dofs, ctl_dofs,
                                   correlation=rho) for i in test]
             per_demo.append(prefix_prediction_errors(
                 mean, cov, stats, obs_idx, ctl_idx, grid_s * residual_noise, grid_f))
+        # the geometric mean over demonstrations: one bad demonstration does not decide
         per_demo = np.concatenate(per_demo)
         tiny = 1e-300 + 1e-12 * float(np.max(per_demo, initial=0.0))
-        return np.log(per_demo + tiny)
+        return np.exp(np.mean(np.log(per_demo + tiny), axis=0))
 
     grid_f, grid_s = (a.ravel() for a in np.meshgrid(floors, scales, indexing="ij"))
     grid_r = np.full(grid_f.size, rhos[0])
-    log_errors = held_out_log_errors(float(rhos[0]), grid_f, grid_s)
+    errors = held_out_errors(float(rhos[0]), grid_f, grid_s)
     if rhos.size > 1:
-        floor = grid_f[_best(log_errors, grid_r, grid_f, grid_s)]
+        floor = grid_f[_best(errors, grid_r, grid_f, grid_s)]
         more_f, more_s = np.full(scales.size, floor), scales
         for rho in rhos[1:]:
             grid_f, grid_s = np.r_[grid_f, more_f], np.r_[grid_s, more_s]
             grid_r = np.r_[grid_r, np.full(scales.size, rho)]
-            log_errors = np.concatenate(
-                [log_errors, held_out_log_errors(float(rho), more_f, more_s)], axis=1)
-    best = _best(log_errors, grid_r, grid_f, grid_s)
-    # the geometric mean over demonstrations: one bad demonstration does not decide
-    errors = np.exp(log_errors.mean(axis=0))
+            errors = np.vstack([errors, held_out_errors(float(rho), more_f, more_s)])
+    best = _best(errors, grid_r, grid_f, grid_s)
     return RegularisationChoice(float(grid_f[best]), float(grid_s[best]), float(grid_r[best]),
                                 grid_f, grid_s, grid_r, errors)
 
 
-def _best(log_errors: np.ndarray, *simplest_first: np.ndarray) -> int:
-    """The simplest candidate within one standard error (plus :data:`TIE`) of the best.
-
-    ``log_errors`` has shape ``(n_demos, n_candidates, n_fractions)``. A candidate's score
-    is its worst mean log error over the fractions relative to the best candidate at each
-    fraction; the best-scoring one is ``b``. A candidate is tied with ``b`` when, at every
-    fraction, its mean log error exceeds ``b``'s by at most ``log(1 + TIE)`` plus the
-    standard error of the paired per-demonstration difference (the one-standard-error
-    rule of cross-validation): a gain the held-out demonstrations cannot tell from their
-    spread does not buy a more complex candidate. Among the tied, the simplest wins
-    (smallest of the last key, then of the one before, ...).
-    """
-    mean = log_errors.mean(axis=0)                                    # (C, F)
-    score = np.max(mean - mean.min(axis=0), axis=1)
-    best = int(np.argmin(score))
-    n = log_errors.shape[0]
-    diff = log_errors - log_errors[:, best:best + 1, :]               # paired differences
-    spread = diff.std(axis=0, ddof=1) / np.sqrt(n) if n > 1 else np.zeros_like(mean)
-    tied = np.flatnonzero(np.all(diff.mean(axis=0) <= np.log1p(TIE) + spread, axis=1))
+def _best(errors: np.ndarray, *simplest_first: np.ndarray) -> int:
+    """Index of the least worst relative log error; ties (:data:`TIE`) to the simplest."""
+    tiny = 1e-300 + 1e-12 * float(np.max(errors, initial=0.0))
+    score = np.max(np.log((errors + tiny) / (errors.min(axis=0) + tiny)), axis=1)
+    tied = np.flatnonzero(score <= score.min() + np.log1p(TIE))
     keys = tuple(key[tied] for key in reversed(simplest_first))
     return int(tied[np.lexsort(keys)[0]])

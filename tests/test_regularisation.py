@@ -204,8 +204,8 @@ def _rmse(model, test, fractions=(0.3, 0.5, 0.8)):
 def test_default_is_within_3_percent_of_unregularised_when_well_conditioned(seed):
     """More demonstrations (120) than weights (36): the default must not pay for regularising.
 
-    Derandomised: the same draws in every run. Over seeds 0-15, 15 hold; seed 6 does not
-    (the cross-validation picks a floor of 1e-4 and pays 3.7 % at 80 %; see the issue).
+    Derandomised: the same draws in every run. Over seeds 0-15, 15 hold; seed 7 does not
+    (the cross-validation picks a floor of 1e-4 and pays 4.1 % at 80 %; see the issue).
     """
     from mixip.family import reaching_pair
 
