@@ -22,9 +22,6 @@ import io
 import json
 import numbers
 import os
-import secrets
-import zipfile
-import zlib
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -54,6 +51,8 @@ _NPY_MAGIC = b"\x93NUMPY"
 
 
 def _is_model_file(path: Path) -> bool:
+    import zipfile  # zipfile, zlib and secrets: imported when a file is touched
+
     try:
         with zipfile.ZipFile(path) as zf:
             return f"{_META}.npy" in zf.namelist()
@@ -177,6 +176,8 @@ def save_model(model: InteractionPrimitives, path: str | Path, *,
     np.savez(buf, **arrays)
     # write next to the destination, then rename: a crash never leaves half a model file.
     # open(..., "xb") (not mkstemp) so the file gets the usual permissions (umask), not 0600
+    import secrets
+
     tmp = folder / f".{path.name}.{secrets.token_hex(6)}.tmp"
     try:
         with open(tmp, "xb") as fh:
@@ -223,6 +224,9 @@ def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         raise FileNotFoundError(f"model file '{path}' does not exist")
     if path.is_dir():
         raise ModelFileError(f"'{path}' is a folder, not a mixip model file")
+    import zipfile
+    import zlib
+
     damaged = (zipfile.BadZipFile, EOFError, zlib.error, NotImplementedError, RuntimeError)
     try:
         with open(path, "rb") as fh:

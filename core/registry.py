@@ -13,10 +13,12 @@ import importlib
 import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from importlib import metadata
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pluggy
+
+if TYPE_CHECKING:
+    from importlib import metadata
 
 from . import hookspecs
 from .errors import UnknownPluginError
@@ -126,6 +128,8 @@ class Registries:
 
 
 def _entry_points() -> Iterable[metadata.EntryPoint]:
+    from importlib import metadata  # 60 ms of import time: only when plugins are loaded
+
     return metadata.entry_points(group=hookspecs.PROJECT)
 
 
