@@ -21,6 +21,7 @@ nav:
   - Multiple agents: agents.md
   - Command line: cli.md
   - Writing plugins: plugins.md
+  - Examples: examples.md
   - Coming from the thesis: thesis-api.md
   - API reference: api.md
 

@@ -1,0 +1,43 @@
+"""Three agents: a bucket brigade, one-to-all against one-to-one chains (thesis §3.4).
+
+python examples/three_agents.py
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import mixip
+from mixip.datasets import synthetic_bucket_brigade
+
+try:
+    from _common import options
+except ImportError:
+    from examples._common import options
+
+
+def main(argv: list[str] | None = None) -> dict:
+    """Run the example (``argv``: the command-line options); return its figures."""
+    args = options(__doc__.splitlines()[0], argv)
+    n = 25 if args.small else 60
+    data = synthetic_bucket_brigade(n + 5, n_agents=3, dofs=3, rng=4)
+    train = data.demonstrations(range(n))
+    scores = {}
+    for strategy in ("one-to-all", "one-to-one"):
+        model = mixip.InteractionPrimitives(observed="agent0", n_basis=8,
+                                            strategy=strategy).fit(train)
+        errors = []
+        for i in range(n, n + 5):
+            traj = data.trajectories[i]
+            phases = np.linspace(0.0, 1.0, len(traj))
+            seen = len(traj) // 2
+            pred = model.predict(traj[:seen, :3], phases=phases[:seen], at=phases[seen:])
+            errors.append(np.sqrt(np.mean((pred.mean - traj[seen:, 3:]) ** 2)))
+        scores[strategy] = float(np.mean(errors))
+        print(f"{strategy:10s}: agents 1 and 2 predicted from half of agent 0, "
+              f"RMSE {scores[strategy]:.4f}")
+    return scores
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,65 @@
+"""Every script of examples/ runs (with --small) and shows what it says it shows."""
+
+import importlib
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+@pytest.fixture()
+def run(tmp_path, monkeypatch, capsys):
+    monkeypatch.syspath_prepend(str(EXAMPLES))
+
+    def run_example(name):
+        module = importlib.import_module(name)
+        try:
+            result = module.main(["--small", "--out", str(tmp_path)])
+        finally:
+            sys.modules.pop(name, None)
+        return result, capsys.readouterr().out
+
+    return run_example
+
+
+def test_every_script_is_tested():
+    scripts = {p.stem for p in EXAMPLES.glob("*.py") if not p.stem.startswith("_")}
+    tested = {"fit_recordings", "task_recognition", "online_phase", "three_agents",
+              "custom_monitor", "plugin_basis"}
+    assert scripts == tested
+
+
+def test_fit_recordings(run):
+    result, out = run("fit_recordings")
+    assert 0 < result["rmse"] < 0.15 and "follower RMSE after 40 % observed" in out
+    if result["figure"] is not None:
+        assert result["figure"].read_bytes()[:4] == b"\x89PNG"
+
+
+def test_task_recognition(run):
+    result, out = run("task_recognition")
+    assert result["correct"] >= 5 and "recognised" in out
+
+
+def test_online_phase(run):
+    result, _ = run("online_phase")
+    assert result["mean_phase_error"] < 0.08
+
+
+def test_three_agents(run):
+    result, _ = run("three_agents")
+    assert set(result) == {"one-to-all", "one-to-one"}
+    assert all(0 < v < 0.3 for v in result.values())
+
+
+def test_custom_monitor(run):
+    result, _ = run("custom_monitor")
+    assert result["halted"] and result["reason"].startswith("jump: command jumped")
+    assert result["resumed"]
+
+
+def test_plugin_basis(run):
+    result, _ = run("plugin_basis")
+    assert "bernstein" in result["names"] and "gaussian" in result["names"]
