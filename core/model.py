@@ -113,6 +113,9 @@ class InteractionPrimitives:
     lengths_ : ndarray of int, shape (n_demos,)
         Number of readings of each training demonstration (phase velocity ``1 /
         (length - 1)``); ``None`` for a model loaded from a file that did not store them.
+    supervised_ : bool or None
+        Whether :meth:`fit` used task labels (``None``: loaded from a file that does not
+        say).
     rest_tolerance_ : float or None
         The training demonstrations' :meth:`~mixip.DemonstrationSet.trim_rest` tolerance
         (``None``: untrimmed); :meth:`prepare` applies it to new recordings.
@@ -241,6 +244,7 @@ class InteractionPrimitives:
             raise ValueError(f"expected {len(demos)} labels (one per demonstration), "
                              f"got {len(labels)}")
         labels_arr = None if labels is None else np.asarray(labels)
+        self.supervised_: bool | None = labels_arr is not None
         basis = built["basis"][1]
         wfit = fit_weights(demos, basis, ridge=self.ridge)
         rng = as_generator(self.random_state)
@@ -261,6 +265,80 @@ class InteractionPrimitives:
         if self.calibration == "cv":
             self.calibration_ = cross_validated_calibration(
                 self, demos, labels_arr, rng=as_generator(self.random_state))
+        return self
+
+    def partial_fit(self, demos: DemonstrationSet) -> InteractionPrimitives:
+        """Learn from more demonstrations without starting over.
+
+        The new demonstrations' weights (eq. 3.3) join the stored ones and the weight
+        distribution is estimated again from all of them (for one Gaussian the mean and
+        covariance of eq. 3.8-3.10; a mixture is fitted again with the model's
+        ``random_state``). The regularisation chosen at :meth:`fit` is kept: the covariance
+        floor, the noise scale (so ``alpha`` follows the pooled fit residual) and the noise
+        correlation; fit again to choose them anew. The result equals :meth:`fit` on all
+        the demonstrations with those three given (``covariance_floor``,
+        ``observation_noise``, ``noise_correlation``).
+
+        Parameters
+        ----------
+        demos : DemonstrationSet
+            Demonstrations with the model's agents; trimmed as the training set was
+            (:meth:`prepare`).
+
+        Returns
+        -------
+        InteractionPrimitives
+            ``self``, updated.
+
+        Raises
+        ------
+        ValueError
+            For a calibrated model (its band would need calibrating again: fit), a model
+            fitted with task labels (they are not stored), a model loaded from a file
+            without the demonstrations' lengths, or demonstrations of other agents.
+        """
+        self._check_fitted("partial_fit")
+        if not isinstance(demos, DemonstrationSet):
+            raise ValueError(f"partial_fit expects a DemonstrationSet, got "
+                             f"{type(demos).__name__}")
+        if tuple(demos.agents) != tuple(self.agents_):
+            raise ValueError(f"partial_fit needs demonstrations of the model's agents "
+                             f"{[(a.name, a.dofs) for a in self.agents_]}, got "
+                             f"{[(a.name, a.dofs) for a in demos.agents]}")
+        if self.calibration_ is not None:
+            raise ValueError("partial_fit: this model's band is calibrated "
+                             "(calibration='cv'); fit it again on all the demonstrations")
+        if self.supervised_ is not False:
+            raise ValueError("partial_fit: this model was fitted with task labels, which it "
+                             "does not keep (or comes from a file that does not say); fit "
+                             "it again on all the demonstrations")
+        if self.lengths_ is None:
+            raise ValueError("partial_fit: this model was loaded from a file without the "
+                             "demonstrations' lengths; fit it again")
+        demos = self.prepare(demos)
+        if demos.labels is not None:
+            raise ValueError("partial_fit: the new demonstrations carry task labels; "
+                             "supervised models are fitted with fit()")
+        wfit = fit_weights(demos, self.basis_, ridge=self.ridge)
+        weights = np.vstack([self.weights_, wfit.weights])
+        old_rows, new_rows = float(self.lengths_.sum()), float(demos.lengths.sum())
+        residual = ((self.residual_var_ * old_rows + wfit.residual_var * new_rows)
+                    / (old_rows + new_rows))
+        lengths = np.concatenate([self.lengths_, demos.lengths])
+        estimator = self.backends_["mixture"][1]          # holds the chosen floor
+        rng = as_generator(self.random_state)
+        if is_single_link(self.links_):
+            mixtures = [estimator.fit(weights, labels=None, rng=rng)]
+        else:
+            mixtures = fit_links(estimator, weights, self.agents_, self.links_,
+                                 self.basis_.n_basis, None, rng)
+        rho, scale, tolerance = self.noise_correlation_, self.noise_scale_, self.rest_tolerance_
+        self._set_fitted(self.agents_, self.backends_, self.links_, weights, residual,
+                         mixtures, lengths)
+        if self.observation_noise is None:
+            self.observation_noise_ = scale * float(np.mean(residual[self.observed_dofs_]))
+        self.noise_correlation_, self.rest_tolerance_ = rho, tolerance
+        self._build_fitted()
         return self
 
     def _regularise(self, mixture: tuple[str, Any], basis: Any, wfit: WeightFit,
@@ -342,6 +420,8 @@ class InteractionPrimitives:
                                    else float(self.noise_correlation))
         self.lengths_ = None if lengths is None else np.asarray(lengths, dtype=np.int64)
         self.rest_tolerance_: float | None = None
+        if not hasattr(self, "supervised_"):
+            self.supervised_ = None
         self.calibration_: Calibration | None = None
         mixture = (link_mixtures[0] if is_single_link(links)
                    else compose_links(link_mixtures, agents, links, n_b))

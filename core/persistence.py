@@ -142,6 +142,7 @@ def save_model(model: InteractionPrimitives, path: str | Path, *,
         "noise_correlation": model.noise_correlation,
         "noise_correlation_": model.noise_correlation_,
         "rest_tolerance_": model.rest_tolerance_,
+        "supervised_": model.supervised_,
         "ridge": model.ridge,
         "prediction": model.prediction,
         "n_basis": model.n_basis,
@@ -423,6 +424,8 @@ def load_model(path: str | Path) -> InteractionPrimitives:
     model.observation_noise_ = alpha  # the value the saved model used, exactly
     model.noise_correlation_ = rho
     model.rest_tolerance_ = tolerance
+    supervised = meta.get("supervised_")             # absent in older files: unknown
+    model.supervised_ = None if supervised is None else bool(supervised)
     model._restore_regularisation()
     model._build_fitted()
     return model
