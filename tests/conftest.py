@@ -1,3 +1,5 @@
+import sys
+
 import numpy as np
 import pytest
 
@@ -40,3 +42,47 @@ def stream_phase_errors(model, demo: np.ndarray) -> np.ndarray:
         assert np.isfinite(out.phase_std)
         errors.append(abs(out.phase - phase))
     return np.array(errors)
+
+
+PLUGIN = '''
+import numpy as np
+import mixip
+
+
+class StepBasis:
+    """Piecewise-constant basis (a third-party example)."""
+
+    def __init__(self, n_basis=4):
+        self.n_basis = n_basis
+
+    def __call__(self, phases):
+        phases = np.atleast_1d(np.asarray(phases, dtype=float))
+        idx = np.minimum((phases * self.n_basis).astype(int), self.n_basis - 1)
+        return np.eye(self.n_basis)[idx]
+
+    def derivative(self, phases):
+        return np.zeros((np.atleast_1d(phases).size, self.n_basis))
+
+    def params(self):
+        return {"n_basis": self.n_basis}
+
+
+@mixip.hookimpl
+def mixip_register_bases(registry):
+    registry.add("steps", StepBasis)
+'''
+
+
+@pytest.fixture()
+def third_party(tmp_path, monkeypatch):
+    """An installed third-party distribution: a module plus its dist-info entry point."""
+    (tmp_path / "mixip_steps.py").write_text(PLUGIN)
+    info = tmp_path / "mixip_steps-1.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: mixip-steps\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text("[mixip]\nsteps = mixip_steps\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    mixip.default_registries(refresh=True)
+    yield
+    sys.modules.pop("mixip_steps", None)
+    mixip.default_registries(refresh=True)

@@ -63,50 +63,6 @@ def test_every_hook_is_documented_and_registers_a_kind():
         assert doc and "called" in doc, name
 
 
-PLUGIN = '''
-import numpy as np
-import mixip
-
-
-class StepBasis:
-    """Piecewise-constant basis (a third-party example)."""
-
-    def __init__(self, n_basis=4):
-        self.n_basis = n_basis
-
-    def __call__(self, phases):
-        phases = np.atleast_1d(np.asarray(phases, dtype=float))
-        idx = np.minimum((phases * self.n_basis).astype(int), self.n_basis - 1)
-        return np.eye(self.n_basis)[idx]
-
-    def derivative(self, phases):
-        return np.zeros((np.atleast_1d(phases).size, self.n_basis))
-
-    def params(self):
-        return {"n_basis": self.n_basis}
-
-
-@mixip.hookimpl
-def mixip_register_bases(registry):
-    registry.add("steps", StepBasis)
-'''
-
-
-@pytest.fixture()
-def third_party(tmp_path, monkeypatch):
-    """An installed third-party distribution: a module plus its dist-info entry point."""
-    (tmp_path / "mixip_steps.py").write_text(PLUGIN)
-    info = tmp_path / "mixip_steps-1.0.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: mixip-steps\nVersion: 1.0\n")
-    (info / "entry_points.txt").write_text("[mixip]\nsteps = mixip_steps\n")
-    monkeypatch.syspath_prepend(str(tmp_path))
-    default_registries(refresh=True)
-    yield
-    sys.modules.pop("mixip_steps", None)
-    default_registries(refresh=True)
-
-
 def test_third_party_plugin_is_found_and_usable_by_name(third_party, handover, monkeypatch):
     regs = default_registries(refresh=True)
     assert "steps" in regs.basis

@@ -23,24 +23,6 @@ def test_a_third_party_backend_from_an_entry_point_is_in_the_combinations(third_
     assert {"basis": "steps"} in backend_combinations(("basis",))
 
 
-@pytest.fixture()
-def third_party(tmp_path, monkeypatch):
-    from test_plugins import PLUGIN
-
-    (tmp_path / "mixip_steps.py").write_text(PLUGIN)
-    info = tmp_path / "mixip_steps-1.0.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: mixip-steps\nVersion: 1.0\n")
-    (info / "entry_points.txt").write_text("[mixip]\nsteps = mixip_steps\n")
-    monkeypatch.syspath_prepend(str(tmp_path))
-    mixip.default_registries(refresh=True)
-    yield
-    import sys
-
-    sys.modules.pop("mixip_steps", None)
-    mixip.default_registries(refresh=True)
-
-
 def test_the_marker_parametrises_a_users_test(pytester):
     n_bases = len(mixip.default_registries().basis.names())
     n_strategies = len(mixip.default_registries().strategy.names())
