@@ -115,8 +115,8 @@ def plot_prediction(prediction: Prediction, *, truth: Any = None, observed: Any 
         raise ValueError(f"duration must be a number of seconds > 0, got {duration!r}")
     scale = 1.0 if duration is None else float(duration)
     x_label = "phase" if duration is None else "time [s]"
-    n_cols = max(obs_rows.shape[1] if obs_rows is not None else 0,
-                 *(len(idx) for _, idx in groups if idx is not None))
+    widths = [obs_rows.shape[1] if idx is None else len(idx) for _, idx in groups]
+    n_cols = max(widths)
     if fig is None:
         fig = plt.figure(figsize=(2.6 * n_cols + 1.0, 2.3 * len(groups) + 0.8))
     else:
@@ -125,10 +125,10 @@ def plot_prediction(prediction: Prediction, *, truth: Any = None, observed: Any 
     low, high = prediction.band(z)
     until = prediction.phase * scale if np.isfinite(prediction.phase) else None
     for row, (agent, idx) in enumerate(groups):
-        used = obs_rows.shape[1] if idx is None else len(idx)
+        below = widths[row + 1] if row + 1 < len(groups) else 0   # panels in the next row
         for col in range(n_cols):
             ax = axes[row, col]
-            if col >= used:
+            if col >= widths[row]:
                 ax.set_visible(False)
                 continue
             if idx is None:
@@ -149,8 +149,7 @@ def plot_prediction(prediction: Prediction, *, truth: Any = None, observed: Any 
                 ax.set_title(prediction.dof_names[d], fontsize=9)
             if until is not None:
                 ax.axvline(until, color="tab:red", ls="--", lw=0.8, label="observed until")
-            if row == len(groups) - 1 or col >= (
-                    len(groups[row + 1][1]) if row + 1 < len(groups) else 0):
+            if col >= below:                  # the lowest panel of its column
                 ax.set_xlabel(x_label)
         axes[row, 0].set_ylabel(agent)
     axes[-1, 0].legend(loc="best", fontsize=7)

@@ -234,10 +234,11 @@ def check_registered(kind: str, name: str, **params: Any) -> None:
     _CHECKS.get(kind, check_safety_monitor)(backend)
     params_of = getattr(backend, "params", None)
     if callable(params_of):      # loading a model rebuilds its backends from params()
-        again = registry.create(name, **params_of())
-        _require(again.params() == params_of(), f"{kind} {name!r}: the factory called with "
+        own = params_of()
+        again = registry.create(name, **own)
+        _require(again.params() == own, f"{kind} {name!r}: the factory called with "
                  f"params() builds a backend whose params() differ: {again.params()!r} "
-                 f"instead of {params_of()!r}")
+                 f"instead of {own!r}")
         if kind == "basis":
             grid = np.linspace(0.0, 1.0, 11)
             _require(bool(np.array_equal(again(grid), backend(grid))),

@@ -46,7 +46,7 @@ def test_every_controlled_dof_has_mean_band_truth_and_the_observed_line(case):
         path = bands[0].get_paths()[0].vertices
         assert path[:, 1].min() == pytest.approx(low[:, d].min())
         assert path[:, 1].max() == pytest.approx(high[:, d].max())
-    assert axes[0].get_xlabel() == "" or axes[-1].get_xlabel() == "phase"
+    assert [ax.get_xlabel() for ax in axes] == ["phase"] * 6    # one row: every panel
 
 
 def test_the_observed_agent_row_and_a_time_axis(case):
@@ -61,7 +61,7 @@ def test_the_observed_agent_row_and_a_time_axis(case):
     assert len(seen.get_xdata()) == n and len(unseen.get_xdata()) == len(traj) - n
     np.testing.assert_allclose(seen.get_xdata(), 4.0 * phases[:n])
     assert until.get_xdata()[0] == pytest.approx(4.0 * pred.phase)
-    assert axes[-1].get_xlabel() == "time [s]"
+    assert [ax.get_xlabel() for ax in axes] == [""] * 6 + ["time [s]"] * 6
 
 
 def test_draws_into_a_given_figure_and_checks_its_input(case):
