@@ -21,27 +21,30 @@ def main(argv: list[str] | None = None) -> dict:
     args = options(__doc__.splitlines()[0], argv)
     n = 45 if args.small else 120
     data = synthetic_handover(n + 6, n_tasks=3, rng=2)
-    train = data.demonstrations(range(n))
+    labelled = data.demonstrations(range(n))
+    train = mixip.DemonstrationSet(list(labelled), labelled.agents)     # the tasks unsaid
     model = mixip.InteractionPrimitives(observed="leader", n_basis=10, mixture="gmm",
                                         mixture_params={"n_components": 3},
                                         random_state=0).fit(train)
-    correct = 0
-    for i in range(n, n + 6):
-        traj = data.trajectories[i]
-        phases = np.linspace(0.0, 1.0, len(traj))
+
+    def component_after_a_third(traj: np.ndarray) -> tuple[int, np.ndarray]:
         session = model.session()
+        phases = np.linspace(0.0, 1.0, len(traj))
         for reading, phase in zip(traj[: len(traj) // 3, :6], phases, strict=False):
             out = session.step(reading, phase=phase)
-        component = int(np.argmax(out.responsibilities))
-        # components are unlabelled: compare with the component of the task's training demos
-        same_task = [j for j in range(n) if data.labels[j] == data.labels[i]]
-        expected = np.bincount([model.predict(data.trajectories[j][:30, :6],
-                                              phases=np.linspace(0, 1, len(
-                                                  data.trajectories[j]))[:30]).component
-                                for j in same_task[:5]]).argmax()
-        correct += component == expected
+        return int(np.argmax(out.responsibilities)), out.responsibilities
+
+    # the components are unlabelled: name each by the task of most of its training demos
+    component_of_task = {
+        task: np.bincount([component_after_a_third(data.trajectories[j])[0]
+                           for j in np.flatnonzero(data.labels[:n] == task)[:5]]).argmax()
+        for task in range(3)}
+    correct = 0
+    for i in range(n, n + 6):
+        component, responsibilities = component_after_a_third(data.trajectories[i])
+        correct += component == component_of_task[data.labels[i]]
         print(f"demonstration {i}: task {data.labels[i]}, component {component}, "
-              f"responsibilities {np.round(out.responsibilities, 3)}")
+              f"responsibilities {np.round(responsibilities, 3)}")
     print(f"recognised {correct} of 6 after a third of the movement")
     return {"correct": correct}
 
