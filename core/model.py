@@ -244,7 +244,6 @@ class InteractionPrimitives:
             raise ValueError(f"expected {len(demos)} labels (one per demonstration), "
                              f"got {len(labels)}")
         labels_arr = None if labels is None else np.asarray(labels)
-        self.supervised_: bool | None = labels_arr is not None
         basis = built["basis"][1]
         wfit = fit_weights(demos, basis, ridge=self.ridge)
         rng = as_generator(self.random_state)
@@ -258,6 +257,7 @@ class InteractionPrimitives:
         self._set_fitted(demos.agents, built, links, wfit.weights, wfit.residual_var,
                          link_mixtures, demos.lengths)
         self.rest_tolerance_ = demos.rest_tolerance
+        self.supervised_ = labels_arr is not None
         if alpha is not None:
             self.observation_noise_ = alpha
         self.noise_correlation_ = rho
@@ -338,6 +338,7 @@ class InteractionPrimitives:
         if self.observation_noise is None:
             self.observation_noise_ = scale * float(np.mean(residual[self.observed_dofs_]))
         self.noise_correlation_, self.rest_tolerance_ = rho, tolerance
+        self.supervised_ = False
         self._build_fitted()
         return self
 
@@ -420,8 +421,7 @@ class InteractionPrimitives:
                                    else float(self.noise_correlation))
         self.lengths_ = None if lengths is None else np.asarray(lengths, dtype=np.int64)
         self.rest_tolerance_: float | None = None
-        if not hasattr(self, "supervised_"):
-            self.supervised_ = None
+        self.supervised_: bool | None = None
         self.calibration_: Calibration | None = None
         mixture = (link_mixtures[0] if is_single_link(links)
                    else compose_links(link_mixtures, agents, links, n_b))
