@@ -31,7 +31,7 @@ from .regularisation import (
     NOISE_SCALE_GRID,
     cross_validated_regularisation,
 )
-from .validation import as_finite_array, as_generator, check_int, check_positive_float
+from .validation import as_finite_array, as_generator, check_int, check_n_jobs, check_positive_float
 
 if TYPE_CHECKING:
     from .pipeline import Session
@@ -197,10 +197,7 @@ class InteractionPrimitives:
         if self.prediction not in _PREDICTIONS:
             raise ValueError(f"prediction must be 'soft' or 'hard', got {self.prediction!r}")
         check_calibration(self.calibration)
-        if self.n_jobs is not None and (isinstance(self.n_jobs, bool)
-                                        or not isinstance(self.n_jobs, int) or self.n_jobs == 0):
-            raise ValueError(f"n_jobs must be None or a non-zero integer (-1: every core), got "
-                             f"{self.n_jobs!r}")
+        check_n_jobs(self.n_jobs)
         regs = default_registries()
         built = {}
         for attr, kind in _BACKENDS:

@@ -63,6 +63,15 @@ def check_int(value: Any, name: str, *, minimum: int) -> int:
     return int(value)
 
 
+def check_n_jobs(value: Any, name: str = "n_jobs") -> int | None:
+    """Return joblib's ``n_jobs``: ``None`` or a non-zero integer (``-1``: every core)."""
+    if value is not None and (isinstance(value, bool) or not isinstance(value, numbers.Integral)
+                              or value == 0):
+        raise ValueError(f"{name} must be None or a non-zero integer (-1: every core), got "
+                         f"{value!r}")
+    return None if value is None else int(value)
+
+
 def check_positive_float(value: Any, name: str, *, allow_zero: bool = False) -> float:
     """Return ``value`` as a finite ``float`` that is positive (or zero if allowed)."""
     ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and np.isfinite(value)

@@ -24,7 +24,7 @@ from numbers import Integral
 
 import numpy as np
 
-from mixip.validation import as_generator
+from mixip.validation import as_generator, check_n_jobs
 
 __all__ = ["GMeansResult", "gmeans"]
 
@@ -162,19 +162,27 @@ def _split_round(
     budget: int,
     min_samples: int,
     seed: int,
+    n_jobs: int | None,
 ) -> np.ndarray:
     """Replace the non-Gaussian clusters by their two children, most significant first.
 
     At most ``budget`` clusters split.  Clusters with fewer than ``min_samples`` points are kept.
+    The clusters are tested independently, through joblib when there are several and
+    ``n_jobs`` asks for it (each test is deterministic, so the result is the same).
     """
     rows = [centers[k : k + 1] for k in range(centers.shape[0])]
+    tested = [k for k in range(centers.shape[0]) if np.count_nonzero(labels == k) >= min_samples]
+    if len(tested) > 1 and n_jobs != 1:
+        from joblib import Parallel, delayed
+
+        outcomes = Parallel(n_jobs=n_jobs)(
+            delayed(_test_cluster)(X[labels == k], seed) for k in tested)
+    else:
+        outcomes = [_test_cluster(X[labels == k], seed) for k in tested]
     candidates = []
-    for k in range(centers.shape[0]):
-        points = X[labels == k]
-        if points.shape[0] >= min_samples:
-            p_value, children = _test_cluster(points, seed)
-            if p_value < significance:  # normality rejected: split the cluster
-                candidates.append((p_value, k, children))
+    for k, (p_value, children) in zip(tested, outcomes, strict=True):
+        if p_value < significance:  # normality rejected: split the cluster
+            candidates.append((p_value, k, children))
     candidates.sort(key=lambda candidate: candidate[:2])
     for _, k, children in candidates[:budget]:
         rows[k] = children
@@ -188,6 +196,7 @@ def gmeans(
     max_components: int | None = None,
     min_samples: int = 8,
     rng: np.random.Generator | int,
+    n_jobs: int | None = 1,
 ) -> GMeansResult:
     """Choose the number of clusters with G-means (Hamerly & Elkan 2003).
 
@@ -212,6 +221,11 @@ def gmeans(
         Source of the ``random_state`` passed to scikit-learn's ``KMeans`` (an int is passed to
         ``np.random.default_rng``); the global numpy state is never used.  Every k-means run is
         started from given centres (the principal-axis split), so the result is deterministic.
+    n_jobs : int or None, default 1
+        Parallel jobs (joblib) of the clusters' normality tests within a round: ``None``
+        defers to ``joblib.parallel_config`` (a Dask cluster under
+        ``parallel_config(backend="dask")``), ``-1`` uses every core. The result does not
+        depend on it.
 
     Returns
     -------
@@ -226,12 +240,14 @@ def gmeans(
     blobs crowded in ``D = 2``).
     """
     X, budget = _check_inputs(X, significance, max_components, min_samples)
+    n_jobs = check_n_jobs(n_jobs)
     seed = int(as_generator(rng, allow_none=False).integers(np.iinfo(np.int32).max))
     centers = X.mean(axis=0, keepdims=True)  # k-means with k = 1 (H&E step 1)
     labels = np.zeros(X.shape[0], dtype=int)
     while True:
         split = _split_round(
-            X, centers, labels, significance, budget - centers.shape[0], min_samples, seed
+            X, centers, labels, significance, budget - centers.shape[0], min_samples, seed,
+            n_jobs,
         )
         if split.shape[0] == centers.shape[0]:
             break

@@ -8,7 +8,8 @@ log-space responsibilities of the core apply unchanged.
 The number of components ``n_components`` is an int or chosen from the data:
 
 - ``"gmeans"`` — G-means (Hamerly & Elkan) with the Anderson–Darling test
-  (:func:`mixip.plugins.gmeans.gmeans`; ``significance`` is its level, smaller = fewer);
+  (:func:`mixip.plugins.gmeans.gmeans`; ``significance`` is its level, smaller = fewer),
+  the clusters of a round tested in parallel with joblib (``n_jobs``);
 - ``"bic"`` — the smallest Bayesian information criterion of GMMs with 1..max_components,
   fitted in parallel with joblib (``n_jobs``);
 - ``"cv"`` — K-fold cross-validation of the held-out log-likelihood of diagonal GMMs on the
@@ -40,7 +41,7 @@ import numpy as np
 from mixip.gaussian import LowRank
 from mixip.interfaces import WeightMixture
 from mixip.regularisation import check_floor, resolved_floor
-from mixip.validation import check_int
+from mixip.validation import check_int, check_n_jobs
 
 from .mixtures import GaussianWeights
 
@@ -135,7 +136,7 @@ def select_n_components(weights: np.ndarray, method: str, *, rng: np.random.Gene
 
         std, _, _ = _standardise(weights)
         return gmeans(std, significance=significance, max_components=max_k,
-                      rng=rng).n_components
+                      rng=rng, n_jobs=n_jobs).n_components
     if method == "bic":
         from joblib import Parallel, delayed
         from sklearn.mixture import GaussianMixture
@@ -188,7 +189,7 @@ class _Selecting:
             raise ValueError(f"significance must be in (0, 1), got {significance!r}")
         self.significance = float(significance)
         self.cv_folds = check_int(cv_folds, "cv_folds", minimum=2)
-        self.n_jobs = n_jobs
+        self.n_jobs = check_n_jobs(n_jobs)
 
     def _common_params(self) -> dict[str, Any]:
         return {"n_components": self.n_components, "covariance_floor": self.covariance_floor,
@@ -247,11 +248,12 @@ class GaussianMixtureWeights(_Selecting):
     cv_folds : int
         Folds of ``"cv"``.
     n_jobs : int, optional
-        Parallel jobs of ``"cv"`` (its folds) and ``"bic"`` (its fits), through joblib:
-        ``None`` defers to ``joblib.parallel_config`` (serial by default), and under
+        Parallel jobs of ``"cv"`` (its folds), ``"bic"`` (its fits) and ``"gmeans"`` (the
+        normality tests of a round's clusters; the rounds themselves are sequential, each
+        splits what the round before left), through joblib: ``None`` defers to
+        ``joblib.parallel_config`` (serial by default), and under
         ``joblib.parallel_config(backend="dask")`` the jobs run on a Dask cluster. The
-        choice does not depend on it. G-means stays serial: each round splits what the
-        round before left.
+        choice does not depend on it.
     n_init : int
         EM restarts (best log-likelihood kept).
     max_iter : int

@@ -47,6 +47,9 @@ class SimCommand:
         rec.add_argument("-n", type=int, default=60, help="episodes to record")
         rec.add_argument("-o", "--out", required=True, help="folder to write into")
         rec.add_argument("--seed", type=int, default=0, help="seed of the recording")
+        rec.add_argument("--jobs", type=int, default=None, metavar="N",
+                         help="episodes on N processes (-1: every core; default serial); "
+                              "the recording is the same however it runs")
         rec.add_argument("--labels", action="store_true",
                          help="write each episode's task as its label")
         ev = sub.add_parser("eval", formatter_class=fmt,
@@ -63,6 +66,8 @@ class SimCommand:
         ev.add_argument("--known-phase", action="store_true",
                         help="give the session the true phase (the loss due to phase "
                              "estimation is the difference)")
+        ev.add_argument("--jobs", type=int, default=None, metavar="N",
+                        help="episodes on N processes (-1: every core; default serial)")
         ev.add_argument("--json", action="store_true", help="print every number as JSON")
 
     def run(self, args: argparse.Namespace, out: Callable[[str], None]) -> int:
@@ -76,7 +81,7 @@ class SimCommand:
         from .recording import record, write_recording
 
         demos = record(args.scene, n=args.n, seed=args.seed, labels=args.labels,
-                       progress=_bar(f"recording {args.scene}"))
+                       n_jobs=args.jobs, progress=_bar(f"recording {args.scene}"))
         meta = write_recording(demos, args.out)
         out(f"wrote {len(demos)} demonstrations of {args.scene} ({demos!r}) and {meta}")
         return 0
@@ -89,7 +94,7 @@ class SimCommand:
 
         model = load_model(args.model)
         result = evaluate(args.scene, model, episodes=args.n, seed=args.seed,
-                          known_phase=args.known_phase,
+                          known_phase=args.known_phase, n_jobs=args.jobs,
                           progress=None if args.json else _bar(f"evaluating {args.scene}"))
         if args.json:
             out(json.dumps(result, indent=2, default=_plain))

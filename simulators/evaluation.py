@@ -5,12 +5,13 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import numpy as np
 
 from mixip.runtime import Loop
-from mixip.validation import check_int
+from mixip.validation import check_int, check_n_jobs
 
 from .recording import EVALUATE, episode_seeds
 
@@ -58,7 +59,7 @@ def run_episode(scene: Any, model: Any, seed: int, *, known_phase: bool = False,
 
 def evaluate(scene: Any, model: Any, episodes: int = 20, *, seed: int = 0,
              known_phase: bool = False, session_params: dict[str, Any] | None = None,
-             progress: Callable[[int, int], None] | None = None,
+             n_jobs: int | None = None, progress: Callable[[int, int], None] | None = None,
              **scene_params: Any) -> dict[str, Any]:
     """Success rate and speed of ``model`` driving a scene's controlled agents.
 
@@ -79,14 +80,22 @@ def evaluate(scene: Any, model: Any, episodes: int = 20, *, seed: int = 0,
         with ``phase="known"``); otherwise the model's phase estimator estimates it.
     session_params : dict, optional
         Keyword options of ``model.session``.
+    n_jobs : int or None
+        Parallel jobs (joblib) for a scene given by name, see
+        :func:`~mixip.simulators.episodes.run_episodes`: ``None`` defers to
+        ``joblib.parallel_config`` (serial by default, a Dask cluster under
+        ``parallel_config(backend="dask")``), ``-1`` uses every core. Every number but the
+        wall-clock ones is the same however the episodes run.
     progress : callable, optional
-        Called as ``progress(done, episodes)`` after each episode.
+        Called as ``progress(done, episodes)`` after each episode (after each chunk when
+        parallel).
 
     Returns
     -------
     dict
-        ``success_rate``; ``realtime_factor`` (simulated seconds per wall-clock second,
-        physics and model together); ``control_rate_hz`` (loop ticks per wall-clock second);
+        ``success_rate``; ``realtime_factor`` (simulated seconds per wall-clock second of one
+        worker, physics and model together); ``control_rate_hz`` (loop ticks per wall-clock
+        second of one worker); ``elapsed_s`` (wall-clock seconds of the whole evaluation);
         ``mean_handover_distance`` (m, over the episodes that have one); ``episodes`` (one
         row per episode, see :func:`run_episode`); ``seed`` and ``known_phase``.
 
@@ -97,25 +106,35 @@ def evaluate(scene: Any, model: Any, episodes: int = 20, *, seed: int = 0,
         evaluated without the true phase.
     """
     episodes = check_int(episodes, "episodes", minimum=1)
-    owned = isinstance(scene, str)
-    if owned:
+    n_jobs = check_n_jobs(n_jobs)
+    seeds = episode_seeds(seed, episodes, EVALUATE)
+    work = partial(_episode, model=model, known_phase=known_phase,
+                   session_params=session_params)
+    started = time.perf_counter()
+    if isinstance(scene, str):
         from . import make
+        from .episodes import run_episodes
 
-        scene = make(scene, **scene_params)
-    elif scene_params:
-        raise ValueError(f"scene parameters {sorted(scene_params)} need a scene name, not a "
-                         f"built scene")
-    try:
+        built = make(scene, **scene_params)  # the name, parameters and model, checked first
+        try:
+            _check_model(built, model, known_phase)
+        finally:
+            built.close()
+        rows = run_episodes(scene, scene_params, seeds, work, n_jobs=n_jobs, progress=progress)
+    else:
+        if scene_params:
+            raise ValueError(f"scene parameters {sorted(scene_params)} need a scene name, not "
+                             f"a built scene")
+        if n_jobs not in (None, 1):
+            raise ValueError(f"n_jobs={n_jobs} needs the scene's name (each worker builds its "
+                             f"own scene), not a built scene")
         _check_model(scene, model, known_phase)
         rows = []
-        for i, episode_seed in enumerate(episode_seeds(seed, episodes, EVALUATE)):
-            rows.append(run_episode(scene, model, episode_seed, known_phase=known_phase,
-                                    session_params=session_params))
+        for episode_seed in seeds:
+            rows.append(work(scene, episode_seed))
             if progress is not None:
-                progress(i + 1, episodes)
-    finally:
-        if owned:
-            scene.close()
+                progress(len(rows), episodes)
+    elapsed = time.perf_counter() - started
     wall = sum(r["wall_s"] for r in rows)
     distances = [r["handover_distance"] for r in rows if not math.isnan(r["handover_distance"])]
     return {
@@ -123,8 +142,16 @@ def evaluate(scene: Any, model: Any, episodes: int = 20, *, seed: int = 0,
         "realtime_factor": sum(r["simulated_s"] for r in rows) / wall,
         "control_rate_hz": sum(r["ticks"] for r in rows) / wall,
         "mean_handover_distance": float(np.mean(distances)) if distances else math.nan,
-        "episodes": rows, "seed": seed, "known_phase": bool(known_phase),
+        "elapsed_s": elapsed, "episodes": rows, "seed": seed,
+        "known_phase": bool(known_phase),
     }
+
+
+def _episode(scene: Any, seed: int, *, model: Any, known_phase: bool,
+             session_params: dict[str, Any] | None) -> dict[str, Any]:
+    """:func:`run_episode` with the seed second (the form :func:`run_episodes` calls)."""
+    return run_episode(scene, model, seed, known_phase=known_phase,
+                       session_params=session_params)
 
 
 def _check_model(scene: Any, model: Any, known_phase: bool) -> None:

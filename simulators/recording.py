@@ -90,7 +90,7 @@ class Recording(DemonstrationSet):
 
 
 def record(name: str, n: int = 60, *, seed: int = 0, labels: bool = False,
-           progress: Callable[[int, int], None] | None = None,
+           n_jobs: int | None = None, progress: Callable[[int, int], None] | None = None,
            **scene_params: Any) -> Recording:
     """Record ``n`` expert episodes of the registered scene ``name``.
 
@@ -109,8 +109,14 @@ def record(name: str, n: int = 60, *, seed: int = 0, labels: bool = False,
     labels : bool
         Give the set the task of every demonstration as its labels (a model fitted on it
         then uses them; leave ``False`` to learn the tasks without labels).
+    n_jobs : int or None
+        Parallel jobs (joblib), see :func:`~mixip.simulators.episodes.run_episodes`: ``None``
+        defers to ``joblib.parallel_config`` (serial by default, a Dask cluster under
+        ``parallel_config(backend="dask")``), ``-1`` uses every core. The recording is the
+        same, bit for bit, however it runs.
     progress : callable, optional
-        Called as ``progress(done, n)`` after each episode.
+        Called as ``progress(done, n)`` after each episode (after each chunk of episodes when
+        parallel).
     **scene_params
         Passed to the scene's factory.
 
@@ -126,23 +132,28 @@ def record(name: str, n: int = 60, *, seed: int = 0, labels: bool = False,
         When an expert episode fails (naming its seed).
     """
     from . import make
+    from .episodes import run_episodes
 
     n = check_int(n, "n", minimum=1)
-    scene = make(name, **scene_params)
-    trajectories, tasks, seeds = [], [], episode_seeds(seed, n, RECORD)
+    scene = make(name, **scene_params)  # checks the name and parameters before any episode
     try:
-        for i, episode_seed in enumerate(seeds):
-            trajectories.append(expert_episode(scene, episode_seed))
-            tasks.append(scene.episode["task"])
-            if progress is not None:
-                progress(i + 1, n)
         agents, rate = scene.agents, scene.sample_rate_hz
     finally:
         scene.close()
+    seeds = episode_seeds(seed, n, RECORD)
+    episodes = run_episodes(name, scene_params, seeds, _recorded_episode, n_jobs=n_jobs,
+                            progress=progress)
+    trajectories = [samples for samples, _ in episodes]
+    tasks = [task for _, task in episodes]
     return Recording(trajectories, agents, scene=name, seed=seed, rate_hz=rate, tasks=tasks,
                      seeds=seeds, params=scene_params,
                      sources=[f"{name} episode {s}" for s in seeds],
                      labels=tasks if labels else None)
+
+
+def _recorded_episode(scene: Any, seed: int) -> tuple[np.ndarray, int]:
+    """One expert episode's samples and its task."""
+    return expert_episode(scene, seed), int(scene.episode["task"])
 
 
 def expert_episode(scene: Any, seed: int) -> np.ndarray:
