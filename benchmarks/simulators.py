@@ -7,6 +7,11 @@ line per (scene, phase) and, with ``--json``, writes every figure and episode ro
 
     python benchmarks/simulators.py --episodes 100 --demos 60
     python benchmarks/simulators.py --scenes handover --phases known --episodes 10
+    python benchmarks/simulators.py --speedup --demos 20 --episodes 20
+
+``--jobs N`` records and evaluates on N processes (the results are the same); ``--speedup``
+instead times recording and evaluation on ``n_jobs=1`` and on every core, in the same run,
+and prints the ratio.
 """
 
 from __future__ import annotations
@@ -33,12 +38,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--n-basis", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--jobs", type=int, default=None,
+                        help="episodes on this many processes (-1: every core)")
+    parser.add_argument("--speedup", action="store_true",
+                        help="time recording and evaluation serially and on every core")
     parser.add_argument("--json", help="write the results to this file")
     args = parser.parse_args(argv)
+    if args.speedup:
+        return speedup(args)
     results = []
     for name in args.scenes:
         start = time.perf_counter()
-        demos = sim.record(name, n=args.demos, seed=args.seed)
+        demos = sim.record(name, n=args.demos, seed=args.seed, n_jobs=args.jobs)
         print(f"{name}: recorded {len(demos)} demonstrations in "
               f"{time.perf_counter() - start:.0f} s", flush=True)
         for phase in args.phases:
@@ -46,7 +57,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 observed=demos.agents[0].name, n_basis=args.n_basis, phase=phase,
                 mixture=MIXTURES[name], random_state=args.seed).fit(demos)
             result = sim.evaluate(name, model, episodes=args.episodes, seed=args.seed,
-                                  known_phase=phase == "known")
+                                  known_phase=phase == "known", n_jobs=args.jobs)
             dropped = sum(r["dropped"] for r in result["episodes"])
             print(f"{name:15s} phase {phase:9s} success {result['success_rate']:6.1%}  "
                   f"dropped {dropped:3d}  handover distance "
@@ -59,6 +70,41 @@ def main(argv: Sequence[str] | None = None) -> int:
         with open(args.json, "w", encoding="utf-8") as out:
             json.dump(results, out, indent=1,
                       default=lambda v: None if isinstance(v, float) and math.isnan(v) else v)
+    return 0
+
+
+def speedup(args: argparse.Namespace, repeats: int = 3) -> int:
+    """Median wall time of recording and of evaluation, ``n_jobs=1`` against ``-1``."""
+    from statistics import median
+
+    from joblib import cpu_count
+
+    def timed(job) -> float:
+        start = time.perf_counter()
+        job()
+        return time.perf_counter() - start
+
+    for name in args.scenes:
+        demos = sim.record(name, n=args.demos, seed=args.seed)
+        model = mixip.InteractionPrimitives(observed=demos.agents[0].name,
+                                            n_basis=args.n_basis, mixture=MIXTURES[name],
+                                            random_state=args.seed).fit(demos)
+        jobs = {"record": lambda n_jobs, name=name: sim.record(
+                    name, n=args.demos, seed=args.seed, n_jobs=n_jobs),
+                "evaluate": lambda n_jobs, name=name, model=model: sim.evaluate(
+                    name, model, episodes=args.episodes, seed=args.seed, known_phase=True,
+                    n_jobs=n_jobs)}
+        for what, job in jobs.items():
+            job(-1)                                   # start the worker processes once
+            serial, parallel = [], []
+            for _ in range(repeats):                  # interleaved: same load on both
+                serial.append(timed(lambda j=job: j(1)))
+                parallel.append(timed(lambda j=job: j(-1)))
+            count = args.demos if what == "record" else args.episodes
+            print(f"{name:15s} {what:8s} {count} episodes: n_jobs=1 {median(serial):6.1f} s, "
+                  f"n_jobs=-1 ({cpu_count()} cores) {median(parallel):6.1f} s, speed-up "
+                  f"x{median(serial) / median(parallel):.2f} (medians of {repeats})",
+                  flush=True)
     return 0
 
 

@@ -127,6 +127,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="write figures of the mixtures vs the number of components K into "
                         "DIR (created if missing; only files it wrote are replaced) and print "
                         "their numbers")
+    b.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="with --plots: measure the sweep's points on N processes (-1: every "
+                        "core; the times are then each worker's); default 1")
     d = sub.add_parser("demo", help="the main job on the embedded synthetic handover",
                        formatter_class=fmt, description="Fit on 40 synthetic handovers, "
                        "predict 10 held-out ones, print the figures and plot one.")
@@ -489,7 +492,7 @@ def _bench(args: argparse.Namespace, out: Callable[[str], None]) -> int:
         from .bench.plots import format_sweeps, write_plots
 
         sweeps, paths = write_plots(args.plots, quick=args.quick, repeats=args.repeats,
-                                    say=progress or (lambda _m: None))
+                                    say=progress or (lambda _m: None), n_jobs=args.jobs)
         if not args.json:
             out(format_sweeps(sweeps))
             out("\n".join(f"wrote {p}" for p in paths))

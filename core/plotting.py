@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from .prediction import Prediction
 
 __all__ = ["plot_prediction", "plot_phase", "plot_responsibilities", "plot_weights_pca",
-           "agent_groups"]
+           "plot_component_sweep", "agent_groups", "SWEEP_METRICS"]
 
 _Z95 = 1.959963984540054
 
@@ -260,6 +260,82 @@ def plot_responsibilities(results: Sequence[StepResult], *,
     ax.set_ylabel("responsibility")
     ax.set_ylim(0, 1)
     ax.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+#: What :func:`plot_component_sweep` can draw: attribute, scale and axis label.
+SWEEP_METRICS = {"rmse": (1.0, "RMSE of the follower [rad]"),
+                 "accuracy": (100.0, "task recognition [%]"),
+                 "fit_time": (1e3, "fit time [ms]"),
+                 "update_time": (1e6, "update per reading [µs]")}
+_STYLES = ("-", "--", ":", "-.")
+
+
+def plot_component_sweep(sweeps: Sequence[Any],
+                         metrics: Sequence[Sequence[str]] = (("rmse", "accuracy"),
+                                                             ("fit_time", "update_time")),
+                         *, title: str | None = None, fig: Figure | None = None) -> Figure:
+    """Mixture estimators against the number of components ``K`` (thesis figs. 6.1, 6.4, 6.7).
+
+    Parameters
+    ----------
+    sweeps : sequence of KSweep
+        From :func:`mixip.bench.plots.sweep_components`: each has ``mixture``, ``n_tasks``,
+        ``ks`` and the arrays named in :data:`SWEEP_METRICS`, shape ``(n_k,)``.
+    metrics : sequence of sequence of str
+        The grid of panels, rows of :data:`SWEEP_METRICS` keys; e.g. ``[["rmse"]]`` for
+        figure 6.1 alone.
+    title : str, optional
+        The figure's title.
+    fig : matplotlib Figure, optional
+        Drawn into (cleared first); default a new figure.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes per metric; in each, one line per sweep (colour: estimator, style: task
+        count) and a dotted vertical line at each true task count. The first axes holds the
+        legend.
+    """
+    plt = _pyplot()
+    if not sweeps:
+        raise ValueError("plot_component_sweep needs at least one sweep, got none")
+    grid = [list(row) for row in metrics]
+    if not grid or not all(grid) or len({len(row) for row in grid}) != 1:
+        raise ValueError(f"metrics must be a non-empty rectangular grid of names, got "
+                         f"{metrics!r}")
+    unknown = sorted({m for row in grid for m in row} - set(SWEEP_METRICS))
+    if unknown:
+        raise ValueError(f"unknown metrics {unknown}; expected some of {list(SWEEP_METRICS)}")
+    if fig is None:
+        fig = plt.figure(figsize=(5.0 * len(grid[0]) + 0.5, 3.6 * len(grid) + 0.4))
+    else:
+        fig.clear()
+    axes = fig.subplots(len(grid), len(grid[0]), squeeze=False)
+    mixtures = list(dict.fromkeys(s.mixture for s in sweeps))
+    tasks = list(dict.fromkeys(s.n_tasks for s in sweeps))
+    for r, row in enumerate(grid):
+        for c, metric in enumerate(row):
+            ax, (scale, label) = axes[r, c], SWEEP_METRICS[metric]
+            for s in sweeps:
+                ax.plot(s.ks, np.asarray(getattr(s, metric)) * scale, marker="o", ms=4,
+                        color=f"C{mixtures.index(s.mixture)}",
+                        ls=_STYLES[tasks.index(s.n_tasks) % len(_STYLES)],
+                        label=f"{s.mixture}, {s.n_tasks} tasks")
+            for n in tasks:
+                ax.axvline(n, color="0.7", lw=0.8, ls=":", zorder=0)
+            ax.set_xlabel("number of components K")
+            ax.set_ylabel(label)
+            ax.set_xticks(sorted({int(k) for s in sweeps for k in s.ks}))
+            if metric == "accuracy":
+                ax.set_ylim(0, 105)
+            if metric == "fit_time":
+                ax.set_yscale("log")
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    if title is not None:
+        fig.suptitle(title)
     fig.tight_layout()
     return fig
 

@@ -36,6 +36,43 @@ def test_sweep_measures_every_estimator_and_k(sweeps):
         assert s.accuracy[1] >= 0.9 and s.rmse[1] < s.rmse[0]
 
 
+def test_sweep_on_two_processes_measures_the_same_errors(sweeps):
+    pytest.importorskip("joblib")
+    parallel = bp.sweep_components(TINY, repeats=1, n_jobs=2)
+    assert [(s.mixture, s.n_tasks) for s in parallel] == [(s.mixture, s.n_tasks) for s in sweeps]
+    for a, b in zip(parallel, sweeps, strict=True):
+        np.testing.assert_array_equal(a.rmse, b.rmse)
+        np.testing.assert_array_equal(a.accuracy, b.accuracy)
+        assert np.all(a.fit_time > 0) and np.all(a.update_time > 0)
+
+
+def test_component_sweep_figure_has_a_panel_per_metric_and_a_line_per_sweep(sweeps):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from mixip.plotting import plot_component_sweep
+
+    fig = plot_component_sweep(sweeps, [["rmse", "accuracy", "fit_time"]], title="t")
+    axes = fig.get_axes()
+    assert len(axes) == 3 and fig._suptitle.get_text() == "t"
+    for ax, metric in zip(axes, ("rmse", "accuracy", "fit_time"), strict=True):
+        data = [line for line in ax.get_lines() if line.get_marker() == "o"]
+        assert len(data) == len(sweeps)            # plus one dotted line per task count
+        scale = mixip.plotting.SWEEP_METRICS[metric][0]
+        np.testing.assert_allclose(data[0].get_ydata(), getattr(sweeps[0], metric) * scale)
+    assert axes[2].get_yscale() == "log"
+    assert [t.get_text() for t in axes[0].get_legend().get_texts()] == ["gmm, 3 tasks",
+                                                                       "mppca, 3 tasks"]
+    again = plot_component_sweep(sweeps, [["update_time"]], fig=fig)
+    assert again is fig and len(fig.get_axes()) == 1
+    with pytest.raises(ValueError, match=r"unknown metrics \['speed'\]; expected some of"):
+        plot_component_sweep(sweeps, [["speed"]])
+    with pytest.raises(ValueError, match="rectangular grid"):
+        plot_component_sweep(sweeps, [["rmse"], ["rmse", "accuracy"]])
+    with pytest.raises(ValueError, match="at least one sweep"):
+        plot_component_sweep([], [["rmse"]])
+
+
 def test_format_sweeps_prints_the_numbers(sweeps):
     text = bp.format_sweeps(sweeps)
     lines = text.splitlines()

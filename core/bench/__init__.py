@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..agents import DemonstrationSet
 from ..datasets import synthetic_handover
 from ..evaluation import score_held_out
 from ..model import InteractionPrimitives
@@ -210,7 +211,7 @@ def _accuracy_rows(data) -> list[BenchRow]:
 
 
 def _parallel_rows(repeats: int, quick: bool) -> list[BenchRow]:
-    """``calibration="cv"`` fitted with its folds on 2 processes against ``n_jobs=1``."""
+    """``calibration="cv"`` and the choices of ``K`` on 2 processes against ``n_jobs=1``."""
     from joblib import parallel_config
 
     demos = synthetic_handover(20 if quick else 40, rng=5).demonstrations()
@@ -219,13 +220,27 @@ def _parallel_rows(repeats: int, quick: bool) -> list[BenchRow]:
         InteractionPrimitives(observed="leader", n_basis=15, phase="particle",
                               calibration="cv", random_state=0, n_jobs=n_jobs).fit(demos)
 
+    labelled = synthetic_handover(60 if quick else 120, n_tasks=3, rng=1).demonstrations()
+    tasks = DemonstrationSet(list(labelled), labelled.agents)   # the tasks to be found
+
+    def choose(selector: str, n_jobs: int) -> None:
+        InteractionPrimitives(observed="leader", n_basis=15, mixture="gmm", random_state=0,
+                              mixture_params={"n_components": selector,
+                                              "n_jobs": n_jobs}).fit(tasks)
+
+    cases = [(f"fit with calibration='cv' (particle), {len(demos)} demonstrations", fit)]
+    cases += [(f"gmm with n_components='{sel}', {len(tasks)} demonstrations of 3 tasks",
+               lambda n_jobs, sel=sel: choose(sel, n_jobs)) for sel in ("gmeans", "bic", "cv")]
+    rows = []
     with parallel_config(backend="loky"):
         fit(2)                                    # start the worker processes once
-        serial = median_time(lambda: fit(1), repeats=max(2, repeats // 3), min_time=0.0)
-        parallel = median_time(lambda: fit(2), repeats=max(2, repeats // 3), min_time=0.0)
-    return [BenchRow(f"fit with calibration='cv' (particle), {len(demos)} demonstrations, "
-                     f"n_jobs=2 (baseline n_jobs=1)", parallel * 1e3, "ms", serial * 1e3,
-                     "speed-up on this machine's cores")]
+        for name, job in cases:
+            serial = median_time(lambda j=job: j(1), repeats=max(2, repeats // 3), min_time=0.0)
+            parallel = median_time(lambda j=job: j(2), repeats=max(2, repeats // 3),
+                                   min_time=0.0)
+            rows.append(BenchRow(f"{name}, n_jobs=2 (baseline n_jobs=1)", parallel * 1e3, "ms",
+                                 serial * 1e3, "speed-up on this machine's cores"))
+    return rows
 
 
 GROUPS = ("core", "family", "mixtures", "phase", "agents", "parallel")
@@ -283,7 +298,7 @@ def run_benchmarks(*, repeats: int = 7, quick: bool = False,
 
         rows += agent_rows(repeats, quick, say)
     if "parallel" in groups:
-        say("calibration folds on 2 processes")
+        say("calibration folds and the choice of K on 2 processes")
         rows += _parallel_rows(repeats, quick)
     return rows
 

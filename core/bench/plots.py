@@ -44,7 +44,7 @@ from ..agents import DemonstrationSet
 from ..datasets import synthetic_handover
 from ..gaussian import cholesky
 from ..model import InteractionPrimitives
-from ..validation import check_int
+from ..validation import check_int, check_n_jobs
 from . import median_time
 
 __all__ = ["SweepSettings", "KSweep", "FULL", "QUICK", "FIGURES", "DATA_FILE",
@@ -222,7 +222,8 @@ def _warm_up(settings: SweepSettings, demos: DemonstrationSet) -> None:
 
 
 def sweep_components(settings: SweepSettings = FULL, *, repeats: int = 7,
-                     say: Callable[[str], None] = lambda _m: None) -> list[KSweep]:
+                     say: Callable[[str], None] = lambda _m: None,
+                     n_jobs: int | None = 1) -> list[KSweep]:
     """Measure prediction error, task recognition and time against ``K``.
 
     Parameters
@@ -232,7 +233,14 @@ def sweep_components(settings: SweepSettings = FULL, *, repeats: int = 7,
     repeats : int
         Timing repeats of the sequential update (the fastest is reported).
     say : callable
-        Called with a line of progress before each estimator and task count.
+        Called with a line of progress before each estimator and task count (serial), or
+        once with the number of points (parallel).
+    n_jobs : int or None, default 1
+        Points ``(estimator, task count, K)`` measured in parallel through joblib: ``None``
+        defers to ``joblib.parallel_config`` (a Dask cluster under
+        ``parallel_config(backend="dask")``), ``-1`` uses every core. The errors and
+        accuracies are the same however the points run; the times are each worker's (one
+        BLAS thread each), and workers that share cores slow each other down.
 
     Returns
     -------
@@ -240,6 +248,7 @@ def sweep_components(settings: SweepSettings = FULL, *, repeats: int = 7,
         One per estimator and task count, estimators outermost.
     """
     repeats = check_int(repeats, "repeats", minimum=1)
+    n_jobs = check_n_jobs(n_jobs)
     data = {}
     for n in settings.n_tasks:
         train = synthetic_handover(settings.train_per_task * n, n_tasks=n,
@@ -248,21 +257,52 @@ def sweep_components(settings: SweepSettings = FULL, *, repeats: int = 7,
         test = synthetic_handover(settings.test_per_task * n, n_tasks=n,
                                   rng=settings.seed + 100 + n)
         # without labels: the estimators must find the tasks themselves
-        data[n] = (DemonstrationSet(list(demos), demos.agents), train.labels, test)
+        data[n] = _Problem(DemonstrationSet(list(demos), demos.agents), train.labels,
+                           *_held_out(settings, test))
+    points = [(mixture, n, k) for mixture in settings.mixtures for n in settings.n_tasks
+              for k in settings.ks]
+    if n_jobs == 1:
+        # the warm-up loads the estimators' libraries: threadpoolctl limits only loaded pools
+        _warm_up(settings, data[settings.n_tasks[0]].demos)
+        measured = []
+        with _one_thread():
+            for mixture, n, k in points:
+                if k == settings.ks[0]:
+                    say(f"K sweep: {mixture} on the {n}-task handover, K = "
+                        f"{', '.join(map(str, settings.ks))}")
+                measured.append(_point(settings, mixture, k, data[n], repeats))
+    else:
+        from joblib import Parallel, delayed
+
+        say(f"K sweep: {len(points)} points of {', '.join(settings.mixtures)} on joblib "
+            f"workers")
+        measured = Parallel(n_jobs=n_jobs)(
+            delayed(_worker_point)(settings, mixture, k, data[n], repeats)
+            for mixture, n, k in points)
     sweeps = []
-    # the warm-up loads the estimators' libraries: threadpoolctl limits only loaded pools
-    _warm_up(settings, data[settings.n_tasks[0]][0])
-    with _one_thread():
-        for mixture in settings.mixtures:
-            for n in settings.n_tasks:
-                say(f"K sweep: {mixture} on the {n}-task handover, K = "
-                    f"{', '.join(map(str, settings.ks))}")
-                sweeps.append(_sweep_one(settings, mixture, n, *data[n], repeats))
+    per_sweep = len(settings.ks)
+    for i in range(0, len(points), per_sweep):
+        mixture, n, _ = points[i]
+        rmse, accuracy, fit_time, update_time = (np.array(column) for column in
+                                                 zip(*measured[i:i + per_sweep], strict=True))
+        sweeps.append(KSweep(mixture, n, settings.fraction, np.array(settings.ks), rmse,
+                             accuracy, fit_time, update_time))
     return sweeps
 
 
-def _sweep_one(settings: SweepSettings, mixture: str, n_tasks: int, demos: DemonstrationSet,
-               labels: np.ndarray, test, repeats: int) -> KSweep:
+@dataclass(frozen=True)
+class _Problem:
+    """One task count's training set and its held-out prefixes."""
+
+    demos: DemonstrationSet
+    labels: np.ndarray
+    prefixes: list
+    test_labels: np.ndarray
+    reading: np.ndarray
+
+
+def _held_out(settings: SweepSettings, test) -> tuple[list, np.ndarray, np.ndarray]:
+    """Held-out prefixes ``(rows, seen phases, phases, truth)``, labels and one reading."""
     held_out = test.demonstrations()
     obs, ctl = held_out.columns("leader"), held_out.columns("follower")
     prefixes = []
@@ -270,31 +310,40 @@ def _sweep_one(settings: SweepSettings, mixture: str, n_tasks: int, demos: Demon
         phases = held_out.phases(i)
         seen = max(1, int(round(settings.fraction * len(traj))))
         prefixes.append((traj[:seen, obs], phases[:seen], phases, traj[:, ctl]))
-    z = held_out[0][min(len(held_out[0]) - 1, int(settings.fraction * len(held_out[0]))), obs]
-    rmse, accuracy, fit_time, update_time = [], [], [], []
-    for k in settings.ks:
-        times = []
-        for _ in range(settings.fit_repeats):
-            t0 = time.perf_counter()
-            model = _fit(settings, mixture, k, demos)
-            times.append(time.perf_counter() - t0)
-        fit_time.append(min(times))
-        tasks = _component_tasks(model, labels)
-        errors, hits = [], 0
-        for (rows, seen_phases, phases, truth), label in zip(prefixes, test.labels,
-                                                              strict=True):
-            pred = model.predict(rows, phases=seen_phases, at=phases)
-            errors.append(np.sqrt(np.mean((pred.mean - truth) ** 2)))
-            hits += int(tasks[pred.component] == label)
-        rmse.append(float(np.mean(errors)))
-        accuracy.append(hits / len(prefixes))
-        phi = model.basis_(np.array([settings.fraction]))[0]
-        prior, alpha = model.observed_prior_, model.observation_noise_
-        update_time.append(min(median_time(          # one auto-sized loop per call
-            lambda p=prior, f=phi, a=alpha: p.condition_reading(f, z, a), repeats=1)
-            for _ in range(repeats)))
-    return KSweep(mixture, n_tasks, settings.fraction, np.array(settings.ks), np.array(rmse),
-                  np.array(accuracy), np.array(fit_time), np.array(update_time))
+    first = held_out[0]
+    reading = first[min(len(first) - 1, int(settings.fraction * len(first))), obs]
+    return prefixes, np.asarray(test.labels), reading
+
+
+def _worker_point(settings: SweepSettings, mixture: str, k: int, problem: _Problem,
+                  repeats: int) -> tuple[float, float, float, float]:
+    """:func:`_point` on a worker: one untimed fit first (its imports), one BLAS thread."""
+    _fit(settings, mixture, k, problem.demos)
+    with _one_thread():
+        return _point(settings, mixture, k, problem, repeats)
+
+
+def _point(settings: SweepSettings, mixture: str, k: int, problem: _Problem,
+           repeats: int) -> tuple[float, float, float, float]:
+    """RMSE, recognition accuracy, fit time and update time of one estimator at one ``K``."""
+    times = []
+    for _ in range(settings.fit_repeats):
+        t0 = time.perf_counter()
+        model = _fit(settings, mixture, k, problem.demos)
+        times.append(time.perf_counter() - t0)
+    tasks = _component_tasks(model, problem.labels)
+    errors, hits = [], 0
+    for (rows, seen_phases, phases, truth), label in zip(problem.prefixes, problem.test_labels,
+                                                          strict=True):
+        pred = model.predict(rows, phases=seen_phases, at=phases)
+        errors.append(np.sqrt(np.mean((pred.mean - truth) ** 2)))
+        hits += int(tasks[pred.component] == label)
+    phi = model.basis_(np.array([settings.fraction]))[0]
+    prior, alpha, z = model.observed_prior_, model.observation_noise_, problem.reading
+    update = min(median_time(          # one auto-sized loop per call
+        lambda p=prior, f=phi, a=alpha: p.condition_reading(f, z, a), repeats=1)
+        for _ in range(repeats))
+    return float(np.mean(errors)), hits / len(problem.prefixes), min(times), update
 
 
 def format_sweeps(sweeps: Sequence[KSweep]) -> str:
@@ -391,34 +440,6 @@ def _pyplot():
     return plt
 
 
-_STYLES = ("-", "--", ":", "-.")
-
-
-def _draw(ax, sweeps: Sequence[KSweep], metric: str) -> None:
-    """Draw one metric of every sweep against K onto ``ax``."""
-    scale, label = {"rmse": (1.0, "RMSE of the follower [rad]"),
-                    "accuracy": (100.0, "task recognition [%]"),
-                    "fit_time": (1e3, "fit time [ms]"),
-                    "update_time": (1e6, "update per reading [µs]")}[metric]
-    mixtures = list(dict.fromkeys(s.mixture for s in sweeps))
-    tasks = list(dict.fromkeys(s.n_tasks for s in sweeps))
-    for s in sweeps:
-        ax.plot(s.ks, getattr(s, metric) * scale, marker="o", ms=4,
-                color=f"C{mixtures.index(s.mixture)}",
-                ls=_STYLES[tasks.index(s.n_tasks) % len(_STYLES)],
-                label=f"{s.mixture}, {s.n_tasks} tasks")
-    for n in tasks:
-        ax.axvline(n, color="0.7", lw=0.8, ls=":", zorder=0)
-    ax.set_xlabel("number of components K")
-    ax.set_ylabel(label)
-    ax.set_xticks(sorted({int(k) for s in sweeps for k in s.ks}))
-    if metric == "accuracy":
-        ax.set_ylim(0, 105)
-    if metric == "fit_time":
-        ax.set_yscale("log")
-    ax.grid(alpha=0.3)
-
-
 def plot_sweeps(sweeps: Sequence[KSweep], out_dir: str | Path) -> list[Path]:
     """Write the figures of :data:`FIGURES` into ``out_dir`` (checked first).
 
@@ -438,22 +459,18 @@ def plot_sweeps(sweeps: Sequence[KSweep], out_dir: str | Path) -> list[Path]:
         raise ValueError("plot_sweeps needs at least one KSweep, got none")
     folder = prepare_plot_dir(out_dir)
     plt = _pyplot()
+    from ..plotting import plot_component_sweep
+
     fraction = f"{sweeps[0].fraction:.0%} of the leader observed"
-    layouts = {"rmse": ([["rmse"]], (5.5, 4), f"prediction error vs K ({fraction})"),
-               "accuracy": ([["accuracy"]], (5.5, 4), f"task recognition vs K ({fraction})"),
-               "time": ([["fit_time", "update_time"]], (10, 4), "time vs K"),
-               "overview": ([["rmse", "accuracy"], ["fit_time", "update_time"]], (10, 7.5),
+    layouts = {"rmse": ([["rmse"]], f"prediction error vs K ({fraction})"),
+               "accuracy": ([["accuracy"]], f"task recognition vs K ({fraction})"),
+               "time": ([["fit_time", "update_time"]], "time vs K"),
+               "overview": ([["rmse", "accuracy"], ["fit_time", "update_time"]],
                             f"mixtures vs number of components ({fraction})")}
     paths = []
     for key, name in FIGURES.items():
-        grid, size, title = layouts[key]
-        fig, axes = plt.subplots(len(grid), len(grid[0]), figsize=size, squeeze=False)
-        for r, row in enumerate(grid):
-            for c, metric in enumerate(row):
-                _draw(axes[r, c], sweeps, metric)
-        axes[0, 0].legend(fontsize=8)
-        fig.suptitle(f"mixip: {title}")
-        fig.tight_layout()
+        grid, title = layouts[key]
+        fig = plot_component_sweep(sweeps, grid, title=f"mixip: {title}")
         path = folder / name
         fig.savefig(path, dpi=90, metadata={"Software": _MARK})
         plt.close(fig)
@@ -483,7 +500,7 @@ def check_plots(out_dir: str | Path) -> Path:
 
 
 def write_plots(out_dir: str | Path, *, quick: bool = False, repeats: int = 7,
-                say: Callable[[str], None] = lambda _m: None
+                say: Callable[[str], None] = lambda _m: None, n_jobs: int | None = 1
                 ) -> tuple[list[KSweep], list[Path]]:
     """Measure the sweep and write its figures and numbers into ``out_dir``.
 
@@ -499,6 +516,8 @@ def write_plots(out_dir: str | Path, *, quick: bool = False, repeats: int = 7,
         Timing repeats of the sequential update (ignored with ``quick``).
     say : callable
         Progress.
+    n_jobs : int or None, default 1
+        Parallel points of the sweep (see :func:`sweep_components`).
 
     Returns
     -------
@@ -508,7 +527,8 @@ def write_plots(out_dir: str | Path, *, quick: bool = False, repeats: int = 7,
     """
     folder = check_plots(out_dir)
     settings = QUICK if quick else FULL
-    sweeps = sweep_components(settings, repeats=3 if quick else repeats, say=say)
+    sweeps = sweep_components(settings, repeats=3 if quick else repeats, say=say,
+                              n_jobs=n_jobs)
     paths = plot_sweeps(sweeps, folder)
     data = folder / DATA_FILE
     data.write_text(json.dumps({"written_by": _MARK, "settings": asdict(settings),
