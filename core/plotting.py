@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from .prediction import Prediction
 
 __all__ = ["plot_prediction", "plot_phase", "plot_responsibilities", "plot_weights_pca",
-           "plot_component_sweep", "agent_groups", "SWEEP_METRICS"]
+           "plot_component_sweep", "plot_frames", "agent_groups", "SWEEP_METRICS"]
 
 _Z95 = 1.959963984540054
 
@@ -336,6 +336,53 @@ def plot_component_sweep(sweeps: Sequence[Any],
     axes[0, 0].legend(fontsize=8)
     if title is not None:
         fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def plot_frames(frames: Sequence[tuple[float, Any]], *, title: str | None = None,
+                fig: Figure | None = None) -> Figure:
+    """Images side by side, each titled with its time (a strip of a simulated episode).
+
+    Parameters
+    ----------
+    frames : sequence of (float, array_like)
+        ``(t, image)`` pairs; images ``(height, width, 3)`` (uint8 or floats in [0, 1]),
+        e.g. from :meth:`mixip.simulators.scene.Scene.frames`.
+    title : str, optional
+        The figure's title.
+    fig : matplotlib Figure, optional
+        Drawn into (cleared first); default a new figure.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes per frame, without ticks, titled ``"t = ... s"``.
+    """
+    plt = _pyplot()
+    if not frames:
+        raise ValueError("plot_frames needs at least one (t, image) frame, got none")
+    images = []
+    for i, (t, image) in enumerate(frames):
+        arr = np.asarray(image)
+        if arr.ndim != 3 or arr.shape[2] not in (3, 4):
+            raise ValueError(f"frame {i}: an image must have shape (height, width, 3 or 4), "
+                             f"got {arr.shape}")
+        images.append((float(t), arr))
+    height, width = images[0][1].shape[:2]
+    if fig is None:
+        panel = 2.6
+        fig = plt.figure(figsize=(panel * len(images), panel * height / width + 0.6))
+    else:
+        fig.clear()
+    axes = fig.subplots(1, len(images), squeeze=False)[0]
+    for ax, (t, image) in zip(axes, images, strict=True):
+        ax.imshow(image)
+        ax.set_title(f"t = {t:.1f} s", fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    if title is not None:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return fig
 

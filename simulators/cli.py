@@ -14,9 +14,13 @@ import argparse
 import json
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 __all__ = ["SimCommand"]
+
+VIDEO_FRAME_S = 0.1
+"""Simulated seconds between the frames of ``--video``."""
 
 
 def _bar(label: str) -> Callable[[int, int], None]:
@@ -68,6 +72,10 @@ class SimCommand:
                              "estimation is the difference)")
         ev.add_argument("--jobs", type=int, default=None, metavar="N",
                         help="episodes on N processes (-1: every core; default serial)")
+        ev.add_argument("--video", default=None, metavar="DIR",
+                        help="write an animated GIF of every episode (10 frames per "
+                             "simulated second) into DIR, created if missing; existing files "
+                             "are never replaced")
         ev.add_argument("--json", action="store_true", help="print every number as JSON")
 
     def run(self, args: argparse.Namespace, out: Callable[[str], None]) -> int:
@@ -93,9 +101,17 @@ class SimCommand:
         from .evaluation import evaluate
 
         model = load_model(args.model)
+        videos = None if args.video is None else _video_paths(args.video, args.n)
         result = evaluate(args.scene, model, episodes=args.n, seed=args.seed,
                           known_phase=args.known_phase, n_jobs=args.jobs,
+                          frame_every=None if videos is None else VIDEO_FRAME_S,
                           progress=None if args.json else _bar(f"evaluating {args.scene}"))
+        if videos is not None:
+            from .video import write_gif
+
+            for frames, path in zip(result.pop("frames"), videos, strict=True):
+                write_gif(frames, path)
+            result["videos"] = [str(p) for p in videos]
         if args.json:
             out(json.dumps(result, indent=2, default=_plain))
             return 0
@@ -106,7 +122,27 @@ class SimCommand:
         out("  ".join(f"{k:>12s}" for k in keys))
         for row in result["episodes"]:
             out("  ".join(f"{_cell(row[k]):>12s}" for k in keys))
+        if videos is not None:
+            out(f"wrote {len(videos)} videos into {args.video}")
         return 0
+
+
+def _video_paths(folder: str, n: int) -> list[Path]:
+    """``episode-000.gif``... in ``folder`` (created), checked before any episode runs."""
+    directory = Path(folder)
+    if directory.exists() and not directory.is_dir():
+        raise FileExistsError(f"--video expects a folder, but '{directory}' is a file")
+    if not directory.absolute().parent.is_dir():
+        raise FileNotFoundError(f"--video folder '{directory}' cannot be created: its parent "
+                                f"does not exist")
+    paths = [directory / f"episode-{i:03d}.gif" for i in range(n)]
+    taken = [str(p) for p in paths if p.exists()]
+    if taken:
+        raise FileExistsError(f"--video would replace {taken[0]}"
+                              f"{f' and {len(taken) - 1} more' if len(taken) > 1 else ''}; "
+                              f"choose another folder")
+    directory.mkdir(exist_ok=True)
+    return paths
 
 
 def _cell(value: Any) -> str:

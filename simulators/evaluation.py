@@ -59,7 +59,8 @@ def run_episode(scene: Any, model: Any, seed: int, *, known_phase: bool = False,
 
 def evaluate(scene: Any, model: Any, episodes: int = 20, *, seed: int = 0,
              known_phase: bool = False, session_params: dict[str, Any] | None = None,
-             n_jobs: int | None = None, progress: Callable[[int, int], None] | None = None,
+             n_jobs: int | None = None, frame_every: float | None = None,
+             progress: Callable[[int, int], None] | None = None,
              **scene_params: Any) -> dict[str, Any]:
     """Success rate and speed of ``model`` driving a scene's controlled agents.
 
@@ -89,6 +90,10 @@ def evaluate(scene: Any, model: Any, episodes: int = 20, *, seed: int = 0,
     progress : callable, optional
         Called as ``progress(done, episodes)`` after each episode (after each chunk when
         parallel).
+    frame_every : float, optional
+        Keep an RGB frame of every episode each ``frame_every`` simulated seconds
+        (:meth:`Scene.capture <mixip.simulators.scene.Scene.capture>`): a scene given by
+        name is then made with ``render_mode="rgb_array"``; a built scene must have it.
 
     Returns
     -------
@@ -97,7 +102,8 @@ def evaluate(scene: Any, model: Any, episodes: int = 20, *, seed: int = 0,
         worker, physics and model together); ``control_rate_hz`` (loop ticks per wall-clock
         second of one worker); ``elapsed_s`` (wall-clock seconds of the whole evaluation);
         ``mean_handover_distance`` (m, over the episodes that have one); ``episodes`` (one
-        row per episode, see :func:`run_episode`); ``seed`` and ``known_phase``.
+        row per episode, see :func:`run_episode`); ``seed`` and ``known_phase``; with
+        ``frame_every``, ``frames``: per episode, its ``(t, image)`` frames.
 
     Raises
     ------
@@ -109,12 +115,14 @@ def evaluate(scene: Any, model: Any, episodes: int = 20, *, seed: int = 0,
     n_jobs = check_n_jobs(n_jobs)
     seeds = episode_seeds(seed, episodes, EVALUATE)
     work = partial(_episode, model=model, known_phase=known_phase,
-                   session_params=session_params)
+                   session_params=session_params, frame_every=frame_every)
     started = time.perf_counter()
     if isinstance(scene, str):
         from . import make
         from .episodes import run_episodes
 
+        if frame_every is not None:
+            scene_params = {**scene_params, "render_mode": "rgb_array"}
         built = make(scene, **scene_params)  # the name, parameters and model, checked first
         try:
             _check_model(built, model, known_phase)
@@ -135,6 +143,7 @@ def evaluate(scene: Any, model: Any, episodes: int = 20, *, seed: int = 0,
             if progress is not None:
                 progress(len(rows), episodes)
     elapsed = time.perf_counter() - started
+    frames = [row.pop("frames") for row in rows] if frame_every is not None else None
     wall = sum(r["wall_s"] for r in rows)
     distances = [r["handover_distance"] for r in rows if not math.isnan(r["handover_distance"])]
     return {
@@ -144,14 +153,22 @@ def evaluate(scene: Any, model: Any, episodes: int = 20, *, seed: int = 0,
         "mean_handover_distance": float(np.mean(distances)) if distances else math.nan,
         "elapsed_s": elapsed, "episodes": rows, "seed": seed,
         "known_phase": bool(known_phase),
+        **({} if frame_every is None else {"frames": frames}),
     }
 
 
 def _episode(scene: Any, seed: int, *, model: Any, known_phase: bool,
-             session_params: dict[str, Any] | None) -> dict[str, Any]:
-    """:func:`run_episode` with the seed second (the form :func:`run_episodes` calls)."""
-    return run_episode(scene, model, seed, known_phase=known_phase,
-                       session_params=session_params)
+             session_params: dict[str, Any] | None,
+             frame_every: float | None) -> dict[str, Any]:
+    """:func:`run_episode` in the form :func:`run_episodes` calls; its frames in the row."""
+    if frame_every is not None:
+        scene.capture(frame_every)
+    row = run_episode(scene, model, seed, known_phase=known_phase,
+                      session_params=session_params)
+    if frame_every is not None:
+        row["frames"] = scene.frames()
+        scene.capture(None)
+    return row
 
 
 def _check_model(scene: Any, model: Any, known_phase: bool) -> None:

@@ -165,9 +165,16 @@ def expert_episode(scene: Any, seed: int) -> np.ndarray:
         When the expert fails.
     """
     scene.reset(seed=seed)
-    while not scene.finished:
+    # on to the end of the expert's movement even when success is decided earlier: the
+    # recording then spans [0, duration], the span the scene's true phase t / duration
+    # normalises (a recording cut at the success time put every phase of a closed-loop
+    # run about 6 % ahead of the same moment in the demonstrations)
+    outcome = scene.outcome
+    while scene.clock() < scene.duration - 1e-9 or not outcome.done:
+        if (outcome.done and not outcome.success) or scene.clock() >= scene.time_limit:
+            break
         scene.step(scene.expert_action())
-    if not scene.outcome.success:
+    if not outcome.success:
         raise RuntimeError(f"the expert failed the episode of seed {seed}: "
                            f"{scene.outcome.reason or 'time limit'}")
     times, samples = scene.samples()

@@ -155,6 +155,8 @@ class Scene(gymnasium.Env):
         self._next_sample = 0
         self._noise = np.random.default_rng(0)
         self._episode_ready = False
+        self._frame_every: float | None = None
+        self._frames: list[tuple[float, np.ndarray]] = []
         n_joints = sum(a.dofs for a in self.agents)
         controlled = [a for a in self.agents if a.name != self.observed]
         low = np.concatenate([self._joint_bounds(a)[0] for a in controlled])
@@ -296,6 +298,36 @@ class Scene(gymnasium.Env):
             self._after_step(t)
             while t + 1e-9 >= self._next_sample / self.sample_rate_hz:
                 self._sample(self._next_sample / self.sample_rate_hz)
+            if self._frame_every is not None and t + 1e-9 >= len(self._frames) * self._frame_every:
+                self._frames.append((t, self.render()))
+
+    def capture(self, every: float | None) -> None:
+        """Keep an RGB frame (:meth:`render`) every ``every`` simulated seconds of an episode.
+
+        Frames are taken from the next :meth:`reset` on (the first at ``t = 0``) and read
+        with :meth:`frames`; ``None`` stops capturing.
+
+        Raises
+        ------
+        ValueError
+            When the scene was not made with ``render_mode="rgb_array"``, or ``every`` is
+            not a positive number of seconds.
+        """
+        if every is not None:
+            if self.render_mode != "rgb_array":
+                raise ValueError(f"capturing frames needs render_mode='rgb_array', this scene "
+                                 f"has render_mode={self.render_mode!r}")
+            if not (every > 0 and math.isfinite(every)):
+                raise ValueError(f"every must be a positive number of seconds, got {every!r}")
+            every = float(every)
+        self._frame_every = every
+
+    def frames(self) -> list[tuple[float, np.ndarray]]:
+        """The frames captured since the last reset, as ``(t, image)``.
+
+        ``image`` has shape ``(height, width, 3)``, dtype uint8 (:attr:`render_size`).
+        """
+        return list(self._frames)
 
     def _sample(self, t: float) -> None:
         q = np.concatenate([self.joints(a.name)[0] for a in self.agents])
@@ -345,6 +377,7 @@ class Scene(gymnasium.Env):
         self._build()
         self._episode_ready = True
         self._sample(0.0)
+        self._frames = [] if self._frame_every is None else [(0.0, self.render())]
         return self._observation(), self.info()
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:

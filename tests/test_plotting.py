@@ -151,3 +151,23 @@ def test_weights_pca_scatters_every_demonstration_in_3d(run):
     with pytest.raises(ValueError, match=r"labels must hold one label per training "
                                          r"demonstration, shape \(40,\)"):
         plot_weights_pca(model, labels=[0, 1])
+
+
+def test_plot_frames_shows_each_image_with_its_time():
+    import matplotlib.pyplot as plt
+
+    from mixip.plotting import plot_frames
+
+    frames = [(0.0, np.zeros((4, 6, 3), np.uint8)), (1.25, np.full((4, 6, 3), 200, np.uint8))]
+    fig = plot_frames(frames, title="episode")
+    axes = fig.get_axes()
+    assert len(axes) == 2 and [ax.get_title() for ax in axes] == ["t = 0.0 s", "t = 1.2 s"]
+    np.testing.assert_array_equal(axes[1].get_images()[0].get_array(), frames[1][1])
+    assert fig._suptitle.get_text() == "episode"
+    again = plt.figure()
+    assert plot_frames(frames[:1], fig=again) is again and len(again.get_axes()) == 1
+    with pytest.raises(ValueError, match=r"frame 0: an image must have shape \(height, width, "
+                                         r"3 or 4\), got \(4, 6\)"):
+        plot_frames([(0.0, np.zeros((4, 6)))])
+    with pytest.raises(ValueError, match="at least one"):
+        plot_frames([])

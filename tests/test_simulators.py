@@ -278,3 +278,64 @@ def test_mixip_run_drives_a_scene_by_configuration(tmp_path, model, capsys):
         'model = "model.npz"\n[scene]\nkind = "handover"\n[sensor]\nkind = "skeleton"\n')
     assert main(["run", str(tmp_path / "bad.toml")]) == 2
     assert "a [scene] gives the sensor and the robots itself" in capsys.readouterr().err
+
+
+def test_a_recording_spans_the_expert_movement_the_true_phase_normalises():
+    scene = sim.make("handover")
+    try:
+        samples = expert_episode(scene, 11)
+        # success is decided before the expert's movement ends; the recording goes on to
+        # its end, so sample i is at phase i / (n - 1) = true_phase(i / 50 Hz)
+        assert scene.outcome.success and scene.outcome.completed_at < scene.duration
+        assert len(samples) == int(np.floor(scene.duration * 50 + 1e-9)) + 1
+        last = (len(samples) - 1) / 50.0
+        assert scene.true_phase(last) == pytest.approx(1.0, abs=1 / 50 / scene.duration)
+    finally:
+        scene.close()
+
+
+def test_frames_are_captured_every_period_and_written(model, tmp_path):
+    from mixip.simulators.video import write_gif, write_strip
+
+    result = sim.evaluate("handover", model, episodes=1, seed=0, known_phase=True,
+                          frame_every=0.5, **NARROW)
+    (frames,) = result["frames"]
+    assert "frames" not in result["episodes"][0]
+    times = np.array([t for t, _ in frames])
+    assert times[0] == 0.0 and np.all(np.diff(times) == pytest.approx(0.5, abs=1 / 120))
+    assert len(frames) == int(result["episodes"][0]["simulated_s"] / 0.5 + 1e-9) + 1
+    assert frames[0][1].shape == (240, 320, 3) and frames[0][1].dtype == np.uint8
+    assert not np.array_equal(frames[0][1], frames[-1][1])          # the arms moved
+    gif = write_gif(frames, tmp_path / "e.gif")
+    from PIL import Image
+
+    with Image.open(gif) as image:
+        assert image.format == "GIF" and image.n_frames == len(frames)
+        assert image.info["duration"] == 500
+    with pytest.raises(FileExistsError, match="exists; choose another name"):
+        write_gif(frames, gif)
+    strip = write_strip(frames, tmp_path / "s.png", count=4, title="handover")
+    assert strip.read_bytes()[:4] == b"\x89PNG"
+    with pytest.raises(ValueError, match="no frames to write"):
+        write_strip([], tmp_path / "t.png")
+    scene = sim.make("handover")
+    try:
+        with pytest.raises(ValueError, match="needs render_mode='rgb_array'"):
+            scene.capture(0.1)
+    finally:
+        scene.close()
+
+
+def test_sim_eval_writes_a_video_of_every_episode(tmp_path, model, capsys):
+    from mixip.cli import main
+
+    model.save(tmp_path / "m.npz")
+    args = ["sim", "eval", "handover", str(tmp_path / "m.npz"), "-n", "1", "--known-phase",
+            "--video", str(tmp_path / "videos")]
+    lines = []
+    assert main(args, out=lines.append) == 0
+    assert (tmp_path / "videos" / "episode-000.gif").read_bytes()[:6] == b"GIF89a"
+    assert lines[-1] == f"wrote 1 videos into {tmp_path / 'videos'}"
+    capsys.readouterr()
+    assert main(args) == 2                                    # never replaced
+    assert "--video would replace" in capsys.readouterr().err
