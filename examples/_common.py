@@ -1,9 +1,11 @@
-"""Shared command-line options of the examples: ``--small`` and ``--out DIR``."""
+"""Shared parts of the examples: ``--small``, ``--out DIR`` and writing a figure."""
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 
 def options(description: str, argv: list[str] | None = None) -> argparse.Namespace:
@@ -14,3 +16,20 @@ def options(description: str, argv: list[str] | None = None) -> argparse.Namespa
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     return args
+
+
+def save_figure(draw: Callable[[], Any], path: Path) -> Path | None:
+    """Save the figure ``draw()`` returns as ``path``; ``None`` without matplotlib."""
+    try:
+        import matplotlib
+    except ImportError:
+        print("matplotlib is not installed: no figure")
+        return None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = draw()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    print(f"wrote {path}")
+    return path

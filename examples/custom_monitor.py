@@ -14,9 +14,9 @@ import mixip
 from mixip.datasets import synthetic_handover
 
 try:
-    from _common import options
+    from _common import options, save_figure
 except ImportError:
-    from examples._common import options
+    from examples._common import options, save_figure
 
 
 class CommandJump:
@@ -46,14 +46,31 @@ def main(argv: list[str] | None = None) -> dict:
     traj = data.trajectories[n]
     phases = np.linspace(0.0, 1.0, len(traj))
     session = model.session(monitors=[CommandJump(max_step=0.2)])
-    for i in range(60):
-        session.step(traj[i, :6], phase=phases[i])
+    commands = [session.step(traj[i, :6], phase=phases[i]).command for i in range(60)]
     jump = session.step(traj[60, :6], phase=0.95)        # a phase glitch: the command jumps
+    commands.append(jump.command)
     print(f"halted: {jump.halted} ({jump.reason}); holding {np.round(jump.command[:3], 3)}...")
     session.resume()
     after = session.step(traj[61, :6], phase=phases[61])
+    commands.append(after.command)
     print(f"resumed: halted {after.halted}")
-    return {"halted": jump.halted, "reason": jump.reason, "resumed": not after.halted}
+
+    def draw():
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6.4, 3.2))
+        ax.plot(np.array(commands)[:, :3], lw=1.2)
+        ax.axvline(60, color="C3", ls="--", lw=1.0, label=f"halt: {jump.reason}")
+        ax.set_xlabel("reading")
+        ax.set_ylabel("command [rad]")
+        ax.set_title("follower[0..2]: the command held at the halt, resumed after it")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        return fig
+
+    figure = save_figure(draw, args.out / "custom_monitor.png")
+    return {"halted": jump.halted, "reason": jump.reason, "resumed": not after.halted,
+            "figure": figure}
 
 
 if __name__ == "__main__":

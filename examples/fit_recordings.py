@@ -17,9 +17,9 @@ import mixip
 from mixip.datasets import synthetic_handover
 
 try:
-    from _common import options
+    from _common import options, save_figure
 except ImportError:  # run from elsewhere
-    from examples._common import options
+    from examples._common import options, save_figure
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -42,21 +42,14 @@ def main(argv: list[str] | None = None) -> dict:
     pred = model.predict(traj[:seen, :6], phases=phases[:seen], at=phases)
     rmse = float(np.sqrt(np.mean((pred.mean[seen:] - traj[seen:, 6:]) ** 2)))
     print(f"fitted {len(train)} recordings; follower RMSE after 40 % observed: {rmse:.4f} rad")
-    figure = None
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
+    def draw():
         from mixip.plotting import plot_prediction
 
-        fig = plot_prediction(pred, truth=traj[:, 6:], observed=traj[:, :6],
-                              observed_phases=phases,
-                              observed_names=[f"leader[{i}]" for i in range(6)])
-        figure = args.out / "fit_recordings.png"
-        fig.savefig(figure, dpi=80)
-        print(f"wrote {figure}")
-    except ImportError:
-        print("matplotlib is not installed: no figure")
+        return plot_prediction(pred, truth=traj[:, 6:], observed=traj[:, :6],
+                               observed_phases=phases,
+                               observed_names=[f"leader[{i}]" for i in range(6)])
+
+    figure = save_figure(draw, args.out / "fit_recordings.png")
     return {"rmse": rmse, "figure": figure}
 
 

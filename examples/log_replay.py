@@ -20,9 +20,9 @@ from mixip.runtime import Loop
 from mixip.sensors import ArrayReplay, KinematicRobot, McapRecorder, McapReplay
 
 try:
-    from _common import options
+    from _common import options, save_figure
 except ImportError:
-    from examples._common import options
+    from examples._common import options, save_figure
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -47,9 +47,10 @@ def main(argv: list[str] | None = None) -> dict:
     # 2. the log replayed into a new session, as fast as it can be read
     replay = McapReplay(log_path, topic="/replay")
     session = model.session()
-    phases = []
+    results = []
     while (reading := replay.read(0.0)) is not None:
-        phases.append(session.step(reading.values, t=reading.t).phase)
+        results.append(session.step(reading.values, t=reading.t))
+    phases = [r.phase for r in results]
     print(f"replayed {len(phases)} readings: final phase {phases[-1]:.3f}")
 
     # 3. the logged run as a demonstration: the leader's readings, the arm's states
@@ -57,8 +58,16 @@ def main(argv: list[str] | None = None) -> dict:
                                        topics=["/replay", "/robot/follower/state"])
     model.partial_fit(logged)
     print(f"learned the logged run: {len(model.weights_)} demonstrations in the model")
+
+    def draw():
+        from mixip.plotting import plot_phase
+
+        return plot_phase(results)
+
+    figure = save_figure(draw, args.out / "log_replay.png")
     return {"readings": stats.readings, "replayed": len(phases),
-            "final_phase": float(phases[-1]), "demonstrations": len(model.weights_)}
+            "final_phase": float(phases[-1]), "demonstrations": len(model.weights_),
+            "figure": figure}
 
 
 if __name__ == "__main__":

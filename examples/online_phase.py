@@ -14,9 +14,9 @@ import mixip
 from mixip.datasets import synthetic_handover
 
 try:
-    from _common import options
+    from _common import options, save_figure
 except ImportError:
-    from examples._common import options
+    from examples._common import options, save_figure
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -29,15 +29,23 @@ def main(argv: list[str] | None = None) -> dict:
     traj = data.trajectories[n]
     truth = np.linspace(0.0, 1.0, len(traj))
     session = model.session()
-    errors = []
+    errors, results = [], []
     for i, reading in enumerate(traj[:, :6]):
         out = session.step(reading)                       # no phase given
+        results.append(out)
         errors.append(abs(out.phase - truth[i]))
         if i % 40 == 0:
             print(f"reading {i:3d}: phase {out.phase:.3f} ± {out.phase_std:.3f} "
                   f"(truth {truth[i]:.3f})")
     print(f"mean phase error over the movement: {np.mean(errors):.3f}")
-    return {"mean_phase_error": float(np.mean(errors))}
+
+    def draw():
+        from mixip.plotting import plot_phase
+
+        return plot_phase(results, truth=truth)
+
+    figure = save_figure(draw, args.out / "online_phase.png")
+    return {"mean_phase_error": float(np.mean(errors)), "figure": figure}
 
 
 if __name__ == "__main__":

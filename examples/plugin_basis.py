@@ -17,9 +17,9 @@ from mixip.datasets import synthetic_handover
 from mixip.testing import check_basis
 
 try:
-    from _common import options
+    from _common import options, save_figure
 except ImportError:
-    from examples._common import options
+    from examples._common import options, save_figure
 
 
 class BernsteinBasis:
@@ -73,7 +73,21 @@ def main(argv: list[str] | None = None) -> dict:
     model = mixip.InteractionPrimitives(observed="leader", basis=basis).fit(data)
     print(f"fitted with {type(model.basis_).__name__}: residual "
           f"{float(np.mean(model.residual_var_)):.2e}")
-    return {"names": registries.basis.names()}
+
+    def draw():
+        import matplotlib.pyplot as plt
+
+        z = np.linspace(0.0, 1.0, 200)
+        fig, ax = plt.subplots(figsize=(6.4, 3.2))
+        ax.plot(z, basis(z), lw=1.2)
+        ax.set_xlabel("phase")
+        ax.set_ylabel("basis function")
+        ax.set_title(f"the 'bernstein' plugin basis, {basis.n_basis} functions")
+        fig.tight_layout()
+        return fig
+
+    figure = save_figure(draw, args.out / "plugin_basis.png")
+    return {"names": registries.basis.names(), "figure": figure}
 
 
 if __name__ == "__main__":

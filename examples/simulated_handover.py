@@ -15,9 +15,9 @@ import mixip
 import mixip.simulators as sim
 
 try:
-    from _common import options
+    from _common import options, save_figure
 except ImportError:
-    from examples._common import options
+    from examples._common import options, save_figure
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -34,8 +34,21 @@ def main(argv: list[str] | None = None) -> dict:
           f"{100 * result['mean_handover_distance']:.1f} cm on average")
     for row in result["episodes"]:
         print(f"  episode {row['seed']}: {'success' if row['success'] else row['reason']}")
+    # one more held-out episode, filmed with pybullet's tiny renderer (no display needed)
+    filmed = sim.evaluate("handover", model, episodes=1, seed=2, known_phase=True,
+                          frame_every=0.5, radius=0.08)
+    frames, outcome = filmed["frames"][0], filmed["episodes"][0]["reason"]
+
+    def draw():
+        from mixip.plotting import plot_frames
+
+        every = max(1, len(frames) // 6)
+        return plot_frames(frames[::every][:6],
+                           title=f"a held-out closed-loop handover: {outcome}")
+
+    figure = save_figure(draw, args.out / "simulated_handover.png")
     return {"success_rate": result["success_rate"],
-            "realtime_factor": result["realtime_factor"]}
+            "realtime_factor": result["realtime_factor"], "figure": figure}
 
 
 if __name__ == "__main__":

@@ -11,9 +11,9 @@ import mixip
 from mixip.datasets import synthetic_handover
 
 try:
-    from _common import options
+    from _common import options, save_figure
 except ImportError:
-    from examples._common import options
+    from examples._common import options, save_figure
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -27,11 +27,16 @@ def main(argv: list[str] | None = None) -> dict:
                                         mixture_params={"n_components": 3},
                                         random_state=0).fit(train)
 
-    def component_after_a_third(traj: np.ndarray) -> tuple[int, np.ndarray]:
+    def stream(traj: np.ndarray, fraction: float) -> list:
+        """Step a session through the first ``fraction`` of ``traj``; its step results."""
         session = model.session()
         phases = np.linspace(0.0, 1.0, len(traj))
-        for reading, phase in zip(traj[: len(traj) // 3, :6], phases, strict=False):
-            out = session.step(reading, phase=phase)
+        seen = int(fraction * len(traj))
+        return [session.step(reading, phase=phase)
+                for reading, phase in zip(traj[:seen, :6], phases[:seen], strict=True)]
+
+    def component_after_a_third(traj: np.ndarray) -> tuple[int, np.ndarray]:
+        out = stream(traj, 1 / 3)[-1]
         return int(np.argmax(out.responsibilities)), out.responsibilities
 
     # the components are unlabelled: name each by the task of most of its training demos
@@ -46,7 +51,14 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"demonstration {i}: task {data.labels[i]}, component {component}, "
               f"responsibilities {np.round(responsibilities, 3)}")
     print(f"recognised {correct} of 6 after a third of the movement")
-    return {"correct": correct}
+
+    def draw():
+        from mixip.plotting import plot_responsibilities
+
+        return plot_responsibilities(stream(data.trajectories[n], 1.0))
+
+    figure = save_figure(draw, args.out / "task_recognition.png")
+    return {"correct": correct, "figure": figure}
 
 
 if __name__ == "__main__":

@@ -11,9 +11,9 @@ import mixip
 from mixip.datasets import synthetic_bucket_brigade
 
 try:
-    from _common import options
+    from _common import options, save_figure
 except ImportError:
-    from examples._common import options
+    from examples._common import options, save_figure
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -22,7 +22,7 @@ def main(argv: list[str] | None = None) -> dict:
     n = 25 if args.small else 60
     data = synthetic_bucket_brigade(n + 5, n_agents=3, dofs=3, rng=4)
     train = data.demonstrations(range(n))
-    scores = {}
+    scores, models = {}, {}
     for strategy in ("one-to-all", "one-to-one"):
         model = mixip.InteractionPrimitives(observed="agent0", n_basis=8,
                                             strategy=strategy).fit(train)
@@ -33,10 +33,22 @@ def main(argv: list[str] | None = None) -> dict:
             seen = len(traj) // 2
             pred = model.predict(traj[:seen, :3], phases=phases[:seen], at=phases[seen:])
             errors.append(np.sqrt(np.mean((pred.mean - traj[seen:, 3:]) ** 2)))
-        scores[strategy] = float(np.mean(errors))
+        scores[strategy], models[strategy] = float(np.mean(errors)), model
         print(f"{strategy:10s}: agents 1 and 2 predicted from half of agent 0, "
               f"RMSE {scores[strategy]:.4f}")
-    return scores
+    traj = data.trajectories[n]
+    phases = np.linspace(0.0, 1.0, len(traj))
+    seen = len(traj) // 2
+
+    def draw():
+        from mixip.plotting import plot_prediction
+
+        pred = models["one-to-all"].predict(traj[:seen, :3], phases=phases[:seen], at=phases)
+        return plot_prediction(pred, truth=traj[:, 3:], observed=traj[:, :3],
+                               observed_phases=phases,
+                               observed_names=[f"agent0[{i}]" for i in range(3)])
+
+    return {**scores, "figure": save_figure(draw, args.out / "three_agents.png")}
 
 
 if __name__ == "__main__":

@@ -383,7 +383,8 @@ class ParticlePhaseTracker:
             return logsumexp(log_resp[:, None] + per_k, axis=0)
 
         self.filter.predict()
-        prior_logw = np.log(self.filter.weights)
+        with np.errstate(divide="ignore"):       # a particle whose weight underflowed: -inf
+            prior_logw = np.log(self.filter.weights)
         self.filter.update(loglik)
         per_k = cache["per_k"] + prior_logw                            # (K, n)
         per_k -= per_k.max(axis=1, keepdims=True)

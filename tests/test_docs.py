@@ -100,7 +100,8 @@ def test_page_code_blocks_run(page, tmp_path, monkeypatch):
                         f"{type(exc).__name__}: {exc}\n\n{code}")
 
 
-OTHER_PAGES = ("README.md", "docs/thesis-api.md", "docs/plugins.md")
+# examples.md includes the scripts of examples/, which tests/test_examples.py runs
+OTHER_PAGES = ("README.md", "docs/thesis-api.md", "docs/plugins.md", "docs/examples.md")
 
 
 def test_every_page_with_python_is_run():
