@@ -100,15 +100,16 @@ def test_page_code_blocks_run(page, tmp_path, monkeypatch):
                         f"{type(exc).__name__}: {exc}\n\n{code}")
 
 
-# examples.md includes the scripts of examples/, which tests/test_examples.py runs
-OTHER_PAGES = ("README.md", "docs/thesis-api.md", "docs/plugins.md", "docs/examples.md")
+OTHER_PAGES = ("README.md", "docs/thesis-api.md", "docs/plugins.md")
+#: Pages whose Python blocks include the scripts of examples/ (tests/test_examples.py runs them)
+INCLUDING_PAGES = ("docs/examples.md",)
 
 
 def test_every_page_with_python_is_run():
     pages = [ROOT / "README.md", *sorted(DOCS.glob("*.md"))]
     with_code = {str(p.relative_to(ROOT)) for p in pages
                  if code_blocks(p.read_text(encoding="utf-8"))}
-    run = {f"docs/{p}" for p in RUNNABLE_PAGES} | set(OTHER_PAGES)
+    run = {f"docs/{p}" for p in RUNNABLE_PAGES} | set(OTHER_PAGES) | set(INCLUDING_PAGES)
     assert with_code <= run, f"pages whose examples no test runs: {sorted(with_code - run)}"
 
 
