@@ -13,7 +13,10 @@ closes on its scripted command and holds the tool when its tool centre point (TC
 within ``grasp_tolerance`` of the tool's grasp point. The taker's gripper is
 proximity-triggered: it closes when its TCP, within ``grasp_tolerance`` of the tool's
 other end while the giver holds the tool, stops closing in on it, and opens when the tool
-is at its place (within ``place_tolerance``) and nearly still. An episode succeeds when
+is at its place (within ``place_tolerance``) and nearly still. The giver lets go at its
+scripted release time when the taker holds the tool; until then it waits, holding still
+with the tool, for at most ``hold_s`` seconds, and then lets go whatever happens (its own
+clock, and so its true phase, stands still while it waits). An episode succeeds when
 the tool rests on the taker's place, having never been dropped; it fails when the tool is
 released with no arm holding it and falls below the racks, or at the time limit.
 
@@ -135,6 +138,9 @@ class Handover(Scene):
         Range of the taker's reaction delay, s.
     grasp_tolerance : float
         Largest TCP distance to a grasp point at which a gripper takes the tool, m.
+    hold_s : float
+        Longest the giver waits at its release time for the taker to hold the tool, s
+        (``0``: it lets go on its script, held or not).
     place_tolerance : float
         Largest distance of the tool's resting centre from its place for success, m.
     sensor_noise : float
@@ -152,7 +158,7 @@ class Handover(Scene):
                  distance: float = 1.6, meeting_point: Any = (0.0, 0.0, 1.0),
                  radius: float = 0.25, speed: tuple[float, float] = (0.9, 1.1),
                  delay: tuple[float, float] = (0.1, 0.3), grasp_tolerance: float = 0.03,
-                 place_tolerance: float = 0.05, sensor_noise: float = 1e-3,
+                 hold_s: float = 2.0, place_tolerance: float = 0.05, sensor_noise: float = 1e-3,
                  time_step: float = 1.0 / 120.0, position_gain: float = 0.8) -> None:
         if isinstance(tools, bool) or tools not in (1, 2, 3):
             raise ValueError(f"tools must be 1, 2 or 3, got {tools!r}")
@@ -173,6 +179,9 @@ class Handover(Scene):
         self.speed = (float(speed[0]), float(speed[1]))
         self.delay = (float(delay[0]), float(delay[1]))
         self.grasp_tolerance = float(grasp_tolerance)
+        if not (hold_s >= 0 and math.isfinite(hold_s)):
+            raise ValueError(f"hold_s must be a number of seconds >= 0, got {hold_s!r}")
+        self.hold_s = float(hold_s)
         self.place_tolerance = float(place_tolerance)
         self.layout = _layout(self.distance, self.meeting_point, self.tools)
         self.episode: dict[str, Any] = {}
@@ -319,6 +328,8 @@ class Handover(Scene):
         self._handover_distance = math.nan
         self._taker_grasped_at = math.nan
         self._approach = math.inf     # the taker's last distance to its grasp point
+        self._waited = 0.0            # how long the giver has waited for the taker's grasp
+        self._waits: list[float] = []  # that, at every physics step
 
     # ------------------------------------------------------------------ events
     def _tool_position(self) -> np.ndarray:
@@ -360,15 +371,30 @@ class Handover(Scene):
         self._p.removeConstraint(self._holds.pop(name), physicsClientId=self.client)
 
     def _before_step(self, t: float) -> None:
-        episode = self.episode
-        self.set_target("giver", episode["giver_path"](t + self.time_step))
-        if not self._closed and t >= episode["close_at"]:
+        episode, dt = self.episode, self.time_step
+        own = t - self._waited                       # the giver's clock
+        if "giver" in self._holds and own >= episode["release_at"]:
+            if "taker" not in self._holds and self._waited + dt <= self.hold_s + 1e-9:
+                self._waited += dt                   # hold still, waiting for the grasp
+                own -= dt
+            else:
+                self._handover_distance = self._distance("taker")
+                self._detach("giver")
+        self._waits.append(self._waited)
+        self.set_target("giver", episode["giver_path"](own + dt))
+        if not self._closed and own >= episode["close_at"]:
             self._closed = True
             if self._distance("giver") <= self.grasp_tolerance:
                 self._attach("giver")
-        if "giver" in self._holds and t >= episode["release_at"]:
-            self._handover_distance = self._distance("taker")
-            self._detach("giver")
+
+    def true_phase(self, t: float) -> float:
+        """The giver's phase at time ``t``: its own clock over the expert's duration.
+
+        The giver's clock stands still while it waits for the taker's grasp.
+        """
+        waits = self._waits
+        waited = waits[min(int(round(t / self.time_step)), len(waits) - 1)] if waits else 0.0
+        return min(max((t - waited) / self.duration, 0.0), 1.0)
 
     def _after_step(self, t: float) -> None:
         outcome = self.outcome
@@ -414,6 +440,7 @@ class Handover(Scene):
                 "handover_distance": known(self._handover_distance),
                 "taker_grasped_at": known(self._taker_grasped_at),
                 "released_at": known(self._released_at),
+                "giver_waited": float(self._waited),
                 "dropped": self.outcome.reason == "the tool was dropped"}
 
     def info(self) -> dict[str, Any]:

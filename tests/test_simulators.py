@@ -339,3 +339,27 @@ def test_sim_eval_writes_a_video_of_every_episode(tmp_path, model, capsys):
     capsys.readouterr()
     assert main(args) == 2                                    # never replaced
     assert "--video would replace" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("hold_s", [0.0, 1.5])
+def test_the_giver_waits_for_the_grasp_then_lets_go(hold_s):
+    scene = sim.make("handover", hold_s=hold_s)
+    try:
+        scene.reset(seed=8)
+        home = scene.layout["taker_home"]
+        release = scene.episode["release_at"]
+        phases = []
+        while not scene.finished:                        # the taker never comes
+            scene.step(home)
+            phases.append((scene.clock(), scene.true_phase(scene.clock())))
+        info = scene.info()
+        assert info["dropped"] and info["giver_waited"] == pytest.approx(hold_s, abs=1e-9)
+        # the giver's clock, hence its true phase, stands still while it waits
+        waiting = [p for t, p in phases if release + 0.05 < t < release + hold_s - 0.05]
+        if hold_s:       # to within a physics step (the wait is counted in steps)
+            assert np.ptp(waiting) <= 2 * scene.time_step / scene.duration
+            assert waiting[0] == pytest.approx(release / scene.duration, abs=0.01)
+    finally:
+        scene.close()
+    with pytest.raises(ValueError, match="hold_s must be a number of seconds >= 0, got -1"):
+        sim.make("handover", hold_s=-1)
