@@ -137,6 +137,9 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--no-plot", action="store_true",
                    help="skip the figure (no matplotlib needed)")
     d.add_argument("--seed", type=int, default=0, help="seed of the synthetic data")
+    d.add_argument("--scene", default=None, metavar="NAME",
+                   help="instead: record, fit and evaluate a simulated scene (e.g. handover; "
+                        "needs mixip[sim]) and write mixip-demo-NAME.png")
     r = sub.add_parser("run", help="run the control loop of a CONFIG.toml",
                        formatter_class=fmt, description="Run a saved model between a sensor "
                        "and robots at a fixed rate, as the configuration file says (format: "
@@ -500,6 +503,15 @@ def _bench(args: argparse.Namespace, out: Callable[[str], None]) -> int:
 
 
 def _demo(args: argparse.Namespace, out: Callable[[str], None]) -> int:
+    if args.scene is not None:
+        try:
+            import pybullet  # noqa: F401
+        except ImportError as exc:
+            raise RuntimeError("--scene needs the simulators: pip install 'mixip[sim]'") from exc
+        from mixip.simulators.demo import run_scene_demo
+
+        run_scene_demo(args.scene, args.out, plot=not args.no_plot, seed=args.seed, say=out)
+        return 0
     from .bench.demo import run_demo
 
     run_demo(args.out, plot=not args.no_plot, seed=args.seed, say=out)

@@ -363,3 +363,19 @@ def test_the_giver_waits_for_the_grasp_then_lets_go(hold_s):
         scene.close()
     with pytest.raises(ValueError, match="hold_s must be a number of seconds >= 0, got -1"):
         sim.make("handover", hold_s=-1)
+
+
+def test_mixip_demo_scene_records_fits_evaluates_and_films(tmp_path, monkeypatch):
+    import mixip.simulators.demo as demo
+    from mixip.cli import main
+
+    monkeypatch.setattr(demo, "DEMOS", 6)
+    monkeypatch.setattr(demo, "EPISODES", 1)
+    monkeypatch.setattr(demo, "N_BASIS", 10)
+    lines = []
+    assert main(["demo", "--scene", "handover", "--out", str(tmp_path)], out=lines.append) == 0
+    assert lines[0].startswith("[1/4] recording 6 expert demonstrations of 'handover'")
+    assert any(line.strip().startswith("success ") for line in lines)
+    assert (tmp_path / "mixip-demo-handover.png").read_bytes()[:4] == b"\x89PNG"
+    with pytest.raises(mixip.UnknownPluginError, match="handvoer"):
+        demo.run_scene_demo("handvoer", tmp_path, say=lambda _m: None)
