@@ -108,6 +108,7 @@ from numbers import Integral, Real
 import numpy as np
 
 from .agents import Agent, DemonstrationSet
+from .validation import check_int
 
 __all__ = ["SyntheticInteraction", "synthetic_bucket_brigade", "synthetic_handover"]
 
@@ -182,14 +183,6 @@ class SyntheticInteraction:
 # ----------------------------------------------------------------------------- validation
 
 
-def _check_int(name: str, value: object, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, Integral) or value < minimum:
-        integer = isinstance(value, Integral) and not isinstance(value, bool)
-        got = int(value) if integer else repr(value)
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {got}")
-    return int(value)
-
-
 def _check_real(name: str, value: object, *, upper: float | None = None) -> float:
     """Check ``0 <= value`` (and ``value < upper`` if given), return it as a float."""
     expected = "a finite float >= 0" if upper is None else f"a float in [0, {upper:g})"
@@ -206,8 +199,8 @@ def _check_real(name: str, value: object, *, upper: float | None = None) -> floa
 
 
 def _check_lengths(min_length: object, max_length: object) -> tuple[int, int]:
-    low = _check_int("min_length", min_length, 2)
-    high = _check_int("max_length", max_length, 2)
+    low = check_int(min_length, "min_length", minimum=2)
+    high = check_int(max_length, "max_length", minimum=2)
     if low > high:
         raise ValueError(f"min_length must be <= max_length, got {low} > {high}")
     return low, high
@@ -403,14 +396,14 @@ def synthetic_handover(
     >>> data.trajectories[0].shape[1], data.labels.shape
     (8, (10,))
     """
-    n_demos = _check_int("n_demos", n_demos, 2)
-    n_tasks = _check_int("n_tasks", n_tasks, 1)
+    n_demos = check_int(n_demos, "n_demos", minimum=2)
+    n_tasks = check_int(n_tasks, "n_tasks", minimum=1)
     if n_tasks > n_demos:
         raise ValueError(
             "n_tasks must be <= n_demos so that every task is demonstrated, "
             f"got n_tasks={n_tasks} > n_demos={n_demos}"
         )
-    dofs = _check_int("dofs", dofs, 1)
+    dofs = check_int(dofs, "dofs", minimum=1)
     min_length, max_length = _check_lengths(min_length, max_length)
     noise_std = _check_real("noise_std", noise_std)
     time_warp = _check_real("time_warp", time_warp, upper=1.0)
@@ -508,9 +501,9 @@ def synthetic_bucket_brigade(
     >>> [name for name, _ in data.agents], data.handover_points.shape
     (['agent0', 'agent1', 'agent2', 'agent3'], (10, 3, 3))
     """
-    n_demos = _check_int("n_demos", n_demos, 2)
-    n_agents = _check_int("n_agents", n_agents, 2)
-    dofs = _check_int("dofs", dofs, 1)
+    n_demos = check_int(n_demos, "n_demos", minimum=2)
+    n_agents = check_int(n_agents, "n_agents", minimum=2)
+    dofs = check_int(dofs, "dofs", minimum=1)
     min_length, max_length = _check_lengths(min_length, max_length)
     noise_std = _check_real("noise_std", noise_std)
     time_warp = _check_real("time_warp", time_warp, upper=1.0)

@@ -19,6 +19,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from mixip.gaussian import logsumexp
+from mixip.validation import check_int
 
 from .resampling import RESAMPLERS
 
@@ -78,7 +79,7 @@ class PhaseParticleFilter:
         roughening: float = 0.2,
         velocity_bounds: tuple[float, float] = (0.0, 0.1),
     ) -> None:
-        self._n = _positive_int(n_particles, "n_particles")
+        self._n = check_int(n_particles, "n_particles", minimum=1)
         if not isinstance(rng, np.random.Generator):
             raise TypeError(
                 "rng must be a numpy.random.Generator (e.g. np.random.default_rng(seed)), "
@@ -298,12 +299,6 @@ class PhaseParticleFilter:
     def _clip(self, particles: np.ndarray) -> None:
         """Clip phases to [0, 1] and velocities to ``velocity_bounds``, in place."""
         np.clip(particles, self._lower, self._upper, out=particles)
-
-
-def _positive_int(value: int, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value}")
-    return int(value)
 
 
 def _pair(value: Sequence[float], name: str) -> tuple[float, float]:

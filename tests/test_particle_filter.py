@@ -195,8 +195,8 @@ def test_custom_resampler_and_its_validation():
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"n_particles": 0}, "n_particles must be a positive integer, got 0"),
-        ({"n_particles": 2.5}, "n_particles must be a positive integer, got 2.5"),
+        ({"n_particles": 0}, "n_particles must be an integer >= 1, got 0"),
+        ({"n_particles": 2.5}, "n_particles must be an integer >= 1, got 2.5"),
         ({"initial_phase": (1.5, 0.1)}, r"initial_phase must be \(mean, std\) with mean in"),
         ({"initial_phase": (0.5, -0.1)}, r"initial_phase must be \(mean, std\)"),
         ({"initial_phase": (0.5,)}, "initial_phase must be a pair of finite numbers"),
