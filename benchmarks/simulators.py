@@ -36,7 +36,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--phases", nargs="+", default=["known", "particle", "bip"])
     parser.add_argument("--demos", type=int, default=60)
     parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--n-basis", type=int, default=20)
+    parser.add_argument("--n-basis", type=int, default=30)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--jobs", type=int, default=None,
                         help="episodes on this many processes (-1: every core)")
