@@ -26,7 +26,7 @@ from collections.abc import Sequence
 import mixip
 import mixip.simulators as sim
 
-MIXTURES = {"handover": "gaussian", "handover-tools": "gmm"}
+MIXTURES = {"handover": "gaussian", "handover-tools": "gmm", "high-five": "gaussian"}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -22,11 +22,13 @@ from typing import Any
 
 from mixip.registry import default_registries
 
-__all__ = ["Handover", "HandoverTools", "Recording", "Scene", "episode_seeds", "evaluate",
+__all__ = ["Handover", "HandoverTools", "HighFive", "Recording", "Scene", "episode_seeds",
+           "evaluate",
            "load_recording", "make", "names", "record", "write_recording"]
 
 _LAZY = {
     "Scene": "scene", "Handover": "handover", "HandoverTools": "handover",
+    "HighFive": "high_five",
     "Recording": "recording", "record": "recording", "write_recording": "recording",
     "load_recording": "recording", "episode_seeds": "recording", "evaluate": "evaluation",
 }

@@ -25,11 +25,19 @@ def handover_tools(**params: Any) -> Any:
     return HandoverTools(**params)
 
 
+def high_five(**params: Any) -> Any:
+    """A person raises a hand (a skeleton at 30 Hz); a UR5 meets the palm with its paddle."""
+    from .high_five import HighFive
+
+    return HighFive(**params)
+
+
 @hookimpl
 def mixip_register_scenes(registry: Any) -> None:
-    """The pybullet handover scenes."""
+    """The pybullet scenes: the handovers and the high five."""
     registry.add("handover", handover)
     registry.add("handover-tools", handover_tools)
+    registry.add("high-five", high_five)
 
 
 @hookimpl

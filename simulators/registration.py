@@ -16,6 +16,7 @@ __all__ = ["GYMNASIUM_IDS"]
 GYMNASIUM_IDS = {
     "handover": ("mixip/Handover-v0", "mixip.simulators.handover:Handover"),
     "handover-tools": ("mixip/HandoverTools-v0", "mixip.simulators.handover:HandoverTools"),
+    "high-five": ("mixip/HighFive-v0", "mixip.simulators.high_five:HighFive"),
 }
 """Scene name -> (gymnasium id, entry point)."""
 

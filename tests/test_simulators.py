@@ -24,7 +24,8 @@ from mixip.runtime import Loop  # noqa: E402
 from mixip.simulators.recording import EVALUATE, RECORD, expert_episode  # noqa: E402
 from mixip.testing import check_robot, check_sensor  # noqa: E402
 
-SCENES = ["handover", "handover-tools"]
+SCENES = ["handover", "handover-tools", "high-five"]
+HANDOVERS = ["handover", "handover-tools"]
 N_RECORDED = 16
 NARROW = {"radius": 0.08}     # handover points close enough for a model of 16 demonstrations
 
@@ -83,7 +84,7 @@ def test_recorded_demonstration_is_reproducible():
         scene.close()
 
 
-@pytest.mark.parametrize("name", SCENES)
+@pytest.mark.parametrize("name", HANDOVERS)
 def test_expert_succeeds_and_holding_still_fails(name):
     scene = sim.make(name)
     try:
@@ -192,7 +193,7 @@ def test_robots_and_sensor_pass_the_checks():
 
 
 def test_names_make_and_gymnasium_ids():
-    assert {"handover", "handover-tools"} <= set(sim.names())
+    assert set(SCENES) <= set(sim.names())
     with pytest.raises(mixip.UnknownPluginError, match="handover"):
         sim.make("handovr")
     from mixip.simulators import registration
@@ -379,3 +380,38 @@ def test_mixip_demo_scene_records_fits_evaluates_and_films(tmp_path, monkeypatch
     assert (tmp_path / "mixip-demo-handover.png").read_bytes()[:4] == b"\x89PNG"
     with pytest.raises(mixip.UnknownPluginError, match="handvoer"):
         demo.run_scene_demo("handvoer", tmp_path, say=lambda _m: None)
+
+
+def test_high_five_expert_meets_the_palm_and_a_still_robot_misses_it():
+    scene = sim.make("high-five")
+    try:
+        assert scene.sample_rate_hz == 30.0 and [a.name for a in scene.agents] == ["person",
+                                                                                  "robot"]
+        samples = expert_episode(scene, 5)
+        assert scene.outcome.success and scene.outcome.reason == "high five"
+        episode = scene.episode
+        assert episode["up_at"] - scene.window <= scene.info()["contact_at"]
+        assert len(samples) == int(np.floor(scene.duration * 30 + 1e-9)) + 1
+        # the person's columns are its wrist and elbow, an upper arm and forearm apart
+        from mixip.simulators.high_five import FOREARM, SHOULDER, UPPER_ARM
+
+        wrist, elbow = samples[:, :3], samples[:, 3:6]
+        np.testing.assert_allclose(np.linalg.norm(elbow - SHOULDER, axis=1), UPPER_ARM,
+                                   atol=0.01)
+        np.testing.assert_allclose(np.linalg.norm(wrist - elbow, axis=1), FOREARM, atol=0.01)
+        obs, _ = scene.reset(seed=5)
+        still = obs[6:12].copy()
+        terminated = truncated = False
+        while not (terminated or truncated):
+            _, reward, terminated, truncated, info = scene.step(still)
+        assert not scene.outcome.success and info["reason"] == "the hands did not meet"
+    finally:
+        scene.close()
+
+
+def test_high_five_in_closed_loop(tmp_path):
+    demos = sim.record("high-five", n=12, seed=0)
+    model = mixip.InteractionPrimitives(observed="person", n_basis=10).fit(demos)
+    result = sim.evaluate("high-five", model, episodes=3, seed=0, known_phase=True)
+    assert result["success_rate"] >= 2 / 3, [r["reason"] for r in result["episodes"]]
+    assert result["realtime_factor"] > 1.0
