@@ -22,13 +22,14 @@ from typing import Any
 
 from mixip.registry import default_registries
 
-__all__ = ["Handover", "HandoverTools", "HighFive", "Recording", "Scene", "episode_seeds",
+__all__ = ["Brigade", "Handover", "HandoverTools", "HighFive", "MobileMeet", "Recording",
+           "Scene", "episode_seeds",
            "evaluate",
            "load_recording", "make", "names", "record", "write_recording"]
 
 _LAZY = {
     "Scene": "scene", "Handover": "handover", "HandoverTools": "handover",
-    "HighFive": "high_five",
+    "HighFive": "high_five", "Brigade": "relay", "MobileMeet": "relay",
     "Recording": "recording", "record": "recording", "write_recording": "recording",
     "load_recording": "recording", "episode_seeds": "recording", "evaluate": "evaluation",
 }

@@ -32,12 +32,28 @@ def high_five(**params: Any) -> Any:
     return HighFive(**params)
 
 
+def mobile_meet(**params: Any) -> Any:
+    """Two mobile manipulators meet at a random point on a 1.5 m circle to pass a tool."""
+    from .relay import MobileMeet
+
+    return MobileMeet(**params)
+
+
+def brigade(**params: Any) -> Any:
+    """3-5 mobile manipulators pass a tool from a random platform down a chain."""
+    from .relay import Brigade
+
+    return Brigade(**params)
+
+
 @hookimpl
 def mixip_register_scenes(registry: Any) -> None:
-    """The pybullet scenes: the handovers and the high five."""
+    """The pybullet scenes: the handovers, the high five and the mobile relays."""
     registry.add("handover", handover)
     registry.add("handover-tools", handover_tools)
     registry.add("high-five", high_five)
+    registry.add("mobile-meet", mobile_meet)
+    registry.add("brigade", brigade)
 
 
 @hookimpl

@@ -17,6 +17,8 @@ GYMNASIUM_IDS = {
     "handover": ("mixip/Handover-v0", "mixip.simulators.handover:Handover"),
     "handover-tools": ("mixip/HandoverTools-v0", "mixip.simulators.handover:HandoverTools"),
     "high-five": ("mixip/HighFive-v0", "mixip.simulators.high_five:HighFive"),
+    "mobile-meet": ("mixip/MobileMeet-v0", "mixip.simulators.relay:MobileMeet"),
+    "brigade": ("mixip/Brigade-v0", "mixip.simulators.relay:Brigade"),
 }
 """Scene name -> (gymnasium id, entry point)."""
 

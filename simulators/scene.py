@@ -126,6 +126,9 @@ class Scene(gymnasium.Env):
     observed: str = ""
     #: Size of ``rgb_array`` frames.
     render_size = (320, 240)
+    #: The camera of ``rgb_array`` frames: target (m), distance (m), yaw and pitch (deg).
+    camera: tuple[tuple[float, float, float], float, float, float] = ((0.0, 0.0, 0.9), 3.2,
+                                                                      30.0, -25.0)
 
     def __init__(self, render_mode: str | None = None, *, sensor_noise: float = 1e-3,
                  time_step: float = 1.0 / 120.0, sample_rate_hz: float = 50.0,
@@ -426,7 +429,8 @@ class Scene(gymnasium.Env):
             return None
         p = self._p
         width, height = self.render_size
-        view = p.computeViewMatrixFromYawPitchRoll([0.0, 0.0, 0.9], 3.2, 30.0, -25.0, 0.0, 2,
+        target, distance, yaw, pitch = self.camera
+        view = p.computeViewMatrixFromYawPitchRoll(list(target), distance, yaw, pitch, 0.0, 2,
                                                    physicsClientId=self.client)
         projection = p.computeProjectionMatrixFOV(55.0, width / height, 0.05, 20.0,
                                                   physicsClientId=self.client)

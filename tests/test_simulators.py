@@ -24,7 +24,7 @@ from mixip.runtime import Loop  # noqa: E402
 from mixip.simulators.recording import EVALUATE, RECORD, expert_episode  # noqa: E402
 from mixip.testing import check_robot, check_sensor  # noqa: E402
 
-SCENES = ["handover", "handover-tools", "high-five"]
+SCENES = ["handover", "handover-tools", "high-five", "mobile-meet", "brigade"]
 HANDOVERS = ["handover", "handover-tools"]
 N_RECORDED = 16
 NARROW = {"radius": 0.08}     # handover points close enough for a model of 16 demonstrations
@@ -415,3 +415,44 @@ def test_high_five_in_closed_loop(tmp_path):
     result = sim.evaluate("high-five", model, episodes=3, seed=0, known_phase=True)
     assert result["success_rate"] >= 2 / 3, [r["reason"] for r in result["episodes"]]
     assert result["realtime_factor"] > 1.0
+
+
+@pytest.mark.parametrize("name", ["mobile-meet", "brigade"])
+def test_relay_expert_passes_the_tool_and_still_takers_fail(name):
+    scene = sim.make(name)
+    try:
+        samples = expert_episode(scene, 4)
+        info = scene.info()
+        assert scene.outcome.reason == "the tool is on the destination"
+        assert info["passes"] == scene.n_agents - 1 and info["giver_waited"] == 0.0
+        assert samples.shape[1] == 9 * scene.n_agents
+        # the bases drove: agent 0's base left its home
+        assert np.ptp(samples[:, 0]) > 0.2 or np.ptp(samples[:, 1]) > 0.2
+        obs, _ = scene.reset(seed=4)
+        still = np.concatenate([obs[9 * i:9 * (i + 1)] for i in range(1, scene.n_agents)])
+        terminated = truncated = False
+        while not (terminated or truncated):
+            _, _, terminated, truncated, info = scene.step(still)
+        assert not scene.outcome.success and info["passes"] == 0
+    finally:
+        scene.close()
+
+
+def test_brigade_has_three_to_five_agents_and_checks_them():
+    scene = sim.make("brigade", agents=5)
+    try:
+        assert [a.name for a in scene.agents] == [f"agent{i}" for i in range(5)]
+        assert scene.action_space.shape == (36,)
+    finally:
+        scene.close()
+    with pytest.raises(ValueError, match="agents must be an integer >= 2, got 1"):
+        sim.make("brigade", agents=1)
+    with pytest.raises(ValueError, match="mobile-meet has 2 agents, got agents=3"):
+        sim.make("mobile-meet", agents=3)
+
+
+def test_brigade_in_closed_loop():
+    demos = sim.record("brigade", n=12, seed=0, n_jobs=2)
+    model = mixip.InteractionPrimitives(observed="agent0", n_basis=12).fit(demos)
+    result = sim.evaluate("brigade", model, episodes=2, seed=0, known_phase=True, n_jobs=2)
+    assert result["success_rate"] >= 0.5, [r["reason"] for r in result["episodes"]]
