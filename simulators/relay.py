@@ -332,13 +332,12 @@ class Relay(Scene):
 
     def _move_base(self, name: str) -> None:
         p, client = self._p, self.client
-        mount = self._mount(self._bases[name])
-        quaternion = _matrix_quaternion(mount[:3, :3])
-        p.resetBasePositionAndOrientation(self.arms[name].body, mount[:3, 3].tolist(),
-                                          quaternion, physicsClientId=client)
-        p.resetBasePositionAndOrientation(self._base_bodies[name],
-                                          [mount[0, 3], mount[1, 3], MOUNT / 2], quaternion,
+        x, y, yaw = (float(v) for v in self._bases[name])
+        quaternion = [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]
+        p.resetBasePositionAndOrientation(self.arms[name].body, [x, y, MOUNT], quaternion,
                                           physicsClientId=client)
+        p.resetBasePositionAndOrientation(self._base_bodies[name], [x, y, MOUNT / 2],
+                                          quaternion, physicsClientId=client)
 
     # ------------------------------------------------------------------ the tool
     def tcp_frame(self, name: str) -> np.ndarray:
@@ -409,8 +408,9 @@ class Relay(Scene):
             name = agent.name
             delta = self._base_targets[name] - self._bases[name]
             delta[2] = (delta[2] + math.pi) % (2 * math.pi) - math.pi
-            self._bases[name] = self._bases[name] + np.clip(delta, -step, step)
-            self._move_base(name)
+            if np.any(delta != 0.0):                  # a base at its target stays put
+                self._bases[name] = self._bases[name] + np.clip(delta, -step, step)
+                self._move_base(name)
 
     def _after_step(self, t: float) -> None:
         outcome = self.outcome

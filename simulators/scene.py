@@ -564,7 +564,30 @@ class SceneRobot:
 
 
 def _matrix_quaternion(rotation: np.ndarray) -> list[float]:
-    """Quaternion ``(x, y, z, w)`` of a rotation matrix (shape ``(3, 3)``)."""
-    from scipy.spatial.transform import Rotation
+    """Unit quaternion ``(x, y, z, w)`` of a rotation matrix (shape ``(3, 3)``).
 
-    return Rotation.from_matrix(rotation).as_quat().tolist()
+    Shepperd's method: from the largest of the trace and the diagonal, so the division is
+    always by a number >= 1/2 (scipy's ``Rotation.from_matrix`` gives the same, up to the
+    sign, at a hundred times the cost of this loop-free form, which the scenes call every
+    physics step).
+    """
+    r = rotation
+    trace = r[0, 0] + r[1, 1] + r[2, 2]
+    if trace > max(r[0, 0], r[1, 1], r[2, 2]):
+        w = 0.5 * math.sqrt(1.0 + trace)
+        f = 0.25 / w
+        q = ((r[2, 1] - r[1, 2]) * f, (r[0, 2] - r[2, 0]) * f, (r[1, 0] - r[0, 1]) * f, w)
+    elif r[0, 0] >= r[1, 1] and r[0, 0] >= r[2, 2]:
+        x = 0.5 * math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+        f = 0.25 / x
+        q = (x, (r[0, 1] + r[1, 0]) * f, (r[0, 2] + r[2, 0]) * f, (r[2, 1] - r[1, 2]) * f)
+    elif r[1, 1] >= r[2, 2]:
+        y = 0.5 * math.sqrt(1.0 - r[0, 0] + r[1, 1] - r[2, 2])
+        f = 0.25 / y
+        q = ((r[0, 1] + r[1, 0]) * f, y, (r[1, 2] + r[2, 1]) * f, (r[0, 2] - r[2, 0]) * f)
+    else:
+        z = 0.5 * math.sqrt(1.0 - r[0, 0] - r[1, 1] + r[2, 2])
+        f = 0.25 / z
+        q = ((r[0, 2] + r[2, 0]) * f, (r[1, 2] + r[2, 1]) * f, z, (r[1, 0] - r[0, 1]) * f)
+    norm = math.sqrt(sum(v * v for v in q))
+    return [float(v) / norm for v in q]

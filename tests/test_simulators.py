@@ -456,3 +456,17 @@ def test_brigade_in_closed_loop():
     model = mixip.InteractionPrimitives(observed="agent0", n_basis=12).fit(demos)
     result = sim.evaluate("brigade", model, episodes=2, seed=0, known_phase=True, n_jobs=2)
     assert result["success_rate"] >= 0.5, [r["reason"] for r in result["episodes"]]
+
+
+def test_matrix_quaternion_equals_scipy_up_to_sign():
+    from scipy.spatial.transform import Rotation
+
+    from mixip.simulators.scene import _matrix_quaternion
+
+    rotations = [*Rotation.random(500, random_state=3).as_matrix(), np.eye(3),
+                 np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
+                 np.diag([-1.0, -1.0, 1.0])]
+    for rotation in rotations:
+        ours = np.array(_matrix_quaternion(rotation))
+        theirs = Rotation.from_matrix(rotation).as_quat()
+        assert min(np.abs(ours - theirs).max(), np.abs(ours + theirs).max()) < 1e-12
