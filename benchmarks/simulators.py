@@ -26,7 +26,8 @@ from collections.abc import Sequence
 import mixip
 import mixip.simulators as sim
 
-MIXTURES = {"handover": "gaussian", "handover-tools": "gmm", "high-five": "gaussian"}
+MIXTURES = {"handover": "gaussian", "handover-tools": "gmm", "high-five": "gaussian",
+            "mobile-meet": "gaussian", "brigade": "gaussian"}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

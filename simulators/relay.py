@@ -20,7 +20,8 @@ the next agent); the last agent puts it on the destination platform past its hom
 Agent 0 is observed and follows its script; the others are the controlled agents (their
 scripted experts record the demonstrations). Grasps attach the tool to the gripper
 kinematically. A taker's gripper closes when its tool centre point is within
-``grasp_tolerance`` of the end it takes, while the giver holds it, and stops closing in;
+``grasp_tolerance`` of the end it takes, while the giver holds it, moves slower than
+``GRASP_SPEED`` and stops closing in;
 the giver lets go once the taker holds it. The scripted agent 0 waits for that at its
 release time (its clock, hence its true phase, stands still) for at most ``hold_s``. The
 last agent lets go when the tool is at the destination (within ``place_tolerance``). The
@@ -56,6 +57,9 @@ STATION = REACH + GRIP[0]
 """Distance along x of a base from the tool's centre it holds out or takes, m."""
 DROP_HEIGHT = 0.3
 """A free tool below this height has been dropped, m."""
+GRASP_SPEED = 0.1
+"""A taker's gripper closes only when its tool centre point moves slower than this, m/s
+(not on the way past the tool)."""
 _TURN_RATE = 2.0
 """Largest yaw rate of a base, rad/s."""
 
@@ -317,6 +321,7 @@ class Relay(Scene):
         p.setCollisionFilterGroupMask(self.tool, -1, 0b10, 0b01, physicsClientId=client)
         self._holds: dict[str, np.ndarray] = {}       # agent -> the tool in its TCP's frame
         self._approach = {a.name: math.inf for a in self.agents}
+        self._tcp_before = {a.name: np.full(3, np.inf) for a in self.agents}
         self._released_at = math.nan
         self._waited = 0.0
         self._waits: list[float] = []
@@ -425,9 +430,12 @@ class Relay(Scene):
             if len(holds) == 1 and i + 1 < len(names):          # the next one comes in
                 taker = names[i + 1]
                 end = self._free_end(taker)
-                distance = float(np.linalg.norm(self.tcp_frame(taker)[:3, 3]
-                                                - self.grasp_point(end)))
-                if distance <= self.grasp_tolerance and distance > self._approach[taker] - 1e-5:
+                tcp = self.tcp_frame(taker)[:3, 3]
+                distance = float(np.linalg.norm(tcp - self.grasp_point(end)))
+                speed = float(np.linalg.norm(tcp - self._tcp_before[taker])) / self.time_step
+                self._tcp_before[taker] = tcp
+                if (distance <= self.grasp_tolerance and speed <= GRASP_SPEED
+                        and distance > self._approach[taker] - 1e-5):
                     self._attach(taker)
                 self._approach[taker] = distance
             elif len(holds) == 2:                               # the giver lets go
