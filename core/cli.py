@@ -503,14 +503,14 @@ def _bench(args: argparse.Namespace, out: Callable[[str], None]) -> int:
 
 
 def _demo(args: argparse.Namespace, out: Callable[[str], None]) -> int:
-    if args.scene is not None:
-        try:
-            import pybullet  # noqa: F401
-        except ImportError as exc:
-            raise RuntimeError("--scene needs the simulators: pip install 'mixip[sim]'") from exc
-        from mixip.simulators.demo import run_scene_demo
-
-        run_scene_demo(args.scene, args.out, plot=not args.no_plot, seed=args.seed, say=out)
+    if args.scene is not None:      # a plugin command that runs scenes (mixip's own: sim)
+        runners = [c for c in _plugin_commands().values() if callable(getattr(c, "scene_demo",
+                                                                             None))]
+        if not runners:
+            raise RuntimeError("--scene needs a plugin that runs simulated scenes, e.g. "
+                               "mixip's own: pip install 'mixip[sim]'")
+        runners[0].scene_demo(args.scene, args.out, plot=not args.no_plot, seed=args.seed,
+                              say=out)
         return 0
     from .bench.demo import run_demo
 

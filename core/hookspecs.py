@@ -132,5 +132,7 @@ def mixip_register_commands(registry: Registry) -> None:
     ``add_arguments(parser)`` (an ``argparse.ArgumentParser`` to fill) and
     ``run(args, out) -> int`` (``out`` prints one line of the result; return the exit
     status). A name of a built-in command (``fit``, ``run``, ...) is left to the built-in
-    one. ``mixip sim`` is registered this way by mixip's simulators.
+    one. ``mixip sim`` is registered this way by mixip's simulators. A command that also
+    has ``scene_demo(scene, out_dir, *, plot, seed, say) -> dict`` runs
+    ``mixip demo --scene NAME`` (``say`` prints a line of progress).
     """

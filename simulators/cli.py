@@ -78,6 +78,18 @@ class SimCommand:
                              "are never replaced")
         ev.add_argument("--json", action="store_true", help="print every number as JSON")
 
+    @staticmethod
+    def scene_demo(scene: str, out_dir: str, *, plot: bool, seed: int,
+                   say: Callable[[str], None]) -> dict:
+        """``mixip demo --scene NAME``: :func:`mixip.simulators.demo.run_scene_demo`."""
+        try:
+            import pybullet  # noqa: F401
+        except ImportError as exc:
+            raise RuntimeError("--scene needs the simulators: pip install 'mixip[sim]'") from exc
+        from .demo import run_scene_demo
+
+        return run_scene_demo(scene, out_dir, plot=plot, seed=seed, say=say)
+
     def run(self, args: argparse.Namespace, out: Callable[[str], None]) -> int:
         """Run ``mixip sim record`` or ``mixip sim eval``; returns the exit status."""
         if args.sim_command == "record":

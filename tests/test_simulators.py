@@ -452,10 +452,12 @@ def test_brigade_has_three_to_five_agents_and_checks_them():
 
 
 def test_brigade_in_closed_loop():
-    demos = sim.record("brigade", n=12, seed=0, n_jobs=2)
-    model = mixip.InteractionPrimitives(observed="agent0", n_basis=12).fit(demos)
-    result = sim.evaluate("brigade", model, episodes=2, seed=0, known_phase=True, n_jobs=2)
-    assert result["success_rate"] >= 0.5, [r["reason"] for r in result["episodes"]]
+    # 40 demonstrations and 20 bases: with 12 of each the two takers' 11 s movements are
+    # too coarse to be grasped from (1 of 6 episodes here)
+    demos = sim.record("brigade", n=40, seed=0, n_jobs=2)
+    model = mixip.InteractionPrimitives(observed="agent0", n_basis=20).fit(demos)
+    result = sim.evaluate("brigade", model, episodes=3, seed=0, known_phase=True, n_jobs=2)
+    assert result["success_rate"] >= 2 / 3, [r["reason"] for r in result["episodes"]]
 
 
 def test_matrix_quaternion_equals_scipy_up_to_sign():
