@@ -35,6 +35,14 @@ def _pyplot() -> Any:
     return plt
 
 
+def _figure(plt: Any, fig: Figure | None, size: tuple[float, float]) -> Figure:
+    """``fig`` cleared, or a new figure of ``size`` (inches) when it is ``None``."""
+    if fig is None:
+        return plt.figure(figsize=size)
+    fig.clear()
+    return fig
+
+
 def agent_groups(dof_names: Sequence[str]) -> list[tuple[str, list[int]]]:
     """Group ``"agent[i]"`` DOF names by agent, in order of first appearance.
 
@@ -122,10 +130,7 @@ def plot_prediction(prediction: Prediction, *, truth: Any = None, observed: Any 
     x_label = "phase" if duration is None else "time [s]"
     widths = [obs_rows.shape[1] if idx is None else len(idx) for _, idx in groups]
     n_cols = max(widths)
-    if fig is None:
-        fig = plt.figure(figsize=(2.6 * n_cols + 1.0, 2.3 * len(groups) + 0.8))
-    else:
-        fig.clear()
+    fig = _figure(plt, fig, (2.6 * n_cols + 1.0, 2.3 * len(groups) + 0.8))
     axes = fig.subplots(len(groups), n_cols, sharex=True, squeeze=False)
     low, high = prediction.band(z)
     until = prediction.phase * scale if np.isfinite(prediction.phase) else None
@@ -204,10 +209,7 @@ def plot_phase(results: Sequence[StepResult], *, truth: Any = None, z: float = _
         if truth.shape != phase.shape:
             raise ValueError(f"truth must hold one phase per step, shape {phase.shape}, got "
                              f"{truth.shape}")
-    if fig is None:
-        fig = plt.figure(figsize=(6.4, 3.2))
-    else:
-        fig.clear()
+    fig = _figure(plt, fig, (6.4, 3.2))
     ax = fig.subplots()
     ax.fill_between(x, np.clip(phase - z * std, 0, 1), np.clip(phase + z * std, 0, 1),
                     color="tab:blue", alpha=0.25, lw=0, label=f"{z:.3g}σ band")
@@ -250,10 +252,7 @@ def plot_responsibilities(results: Sequence[StepResult], *,
     labels = list(names) if names is not None else [f"component {i}" for i in range(k)]
     if len(labels) != k:
         raise ValueError(f"expected {k} names (one per component), got {len(labels)}")
-    if fig is None:
-        fig = plt.figure(figsize=(6.4, 3.2))
-    else:
-        fig.clear()
+    fig = _figure(plt, fig, (6.4, 3.2))
     ax = fig.subplots()
     ax.stackplot(x, resp.T, labels=labels, alpha=0.8)
     ax.set_xlabel(x_label)
@@ -308,10 +307,7 @@ def plot_component_sweep(sweeps: Sequence[Any],
     unknown = sorted({m for row in grid for m in row} - set(SWEEP_METRICS))
     if unknown:
         raise ValueError(f"unknown metrics {unknown}; expected some of {list(SWEEP_METRICS)}")
-    if fig is None:
-        fig = plt.figure(figsize=(5.0 * len(grid[0]) + 0.5, 3.6 * len(grid) + 0.4))
-    else:
-        fig.clear()
+    fig = _figure(plt, fig, (5.0 * len(grid[0]) + 0.5, 3.6 * len(grid) + 0.4))
     axes = fig.subplots(len(grid), len(grid[0]), squeeze=False)
     mixtures = list(dict.fromkeys(s.mixture for s in sweeps))
     tasks = list(dict.fromkeys(s.n_tasks for s in sweeps))
@@ -370,11 +366,8 @@ def plot_frames(frames: Sequence[tuple[float, Any]], *, title: str | None = None
                              f"got {arr.shape}")
         images.append((float(t), arr))
     height, width = images[0][1].shape[:2]
-    if fig is None:
-        panel = 2.6
-        fig = plt.figure(figsize=(panel * len(images), panel * height / width + 0.6))
-    else:
-        fig.clear()
+    panel = 2.6
+    fig = _figure(plt, fig, (panel * len(images), panel * height / width + 0.6))
     axes = fig.subplots(1, len(images), squeeze=False)[0]
     for ax, (t, image) in zip(axes, images, strict=True):
         ax.imshow(image)
@@ -434,10 +427,7 @@ def plot_weights_pca(model: InteractionPrimitives, *, labels: Any = None,
     scores = (w - centre) @ axes_.T
     means = (mix.means - centre) @ axes_.T
     share = sing[:3] ** 2 / max(float(np.sum(sing ** 2)), 1e-300)
-    if fig is None:
-        fig = plt.figure(figsize=(5.6, 4.8))
-    else:
-        fig.clear()
+    fig = _figure(plt, fig, (5.6, 4.8))
     ax = fig.add_subplot(projection="3d")
     for value in np.unique(colour):
         pts = scores[colour == value]
