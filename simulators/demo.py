@@ -46,6 +46,7 @@ def run_scene_demo(scene: str = "handover", out_dir: str | Path = ".", *, plot: 
     import mixip
 
     from . import evaluate, make, record
+    from .video import write_strip
 
     seed = check_int(seed, "seed", minimum=0)
     make(scene).close()                              # an unknown name fails here, at once
@@ -71,8 +72,16 @@ def run_scene_demo(scene: str = "handover", out_dir: str | Path = ".", *, plot: 
         path = Path(out_dir) / f"mixip-demo-{scene}.png"
         say("[4/4] filming one more held-out episode")
         path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            import matplotlib
+        except ImportError as exc:
+            raise RuntimeError("the strip needs matplotlib: pip install 'mixip[plot]' (or run "
+                               "with --no-plot)") from exc
+        matplotlib.use("Agg")                      # headless, as the command line is
         filmed = evaluate(scene, model, episodes=1, seed=seed + 1, frame_every=0.25)
-        _strip(filmed, path, scene)
+        write_strip(filmed["frames"][0], path, count=8, overwrite=True,
+                    title=f"mixip demo --scene {scene}: a held-out closed-loop episode, "
+                          f"phase estimated ({filmed['episodes'][0]['reason']})")
         say(f"      wrote {path}")
     else:
         say("[4/4] strip skipped")
@@ -82,24 +91,3 @@ def run_scene_demo(scene: str = "handover", out_dir: str | Path = ".", *, plot: 
             "mean_handover_distance": result["mean_handover_distance"],
             "demonstrations": len(demos), "episodes": EPISODES,
             "plot": None if path is None else str(path)}
-
-
-def _strip(filmed: dict, path: Path, scene: str) -> None:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError as exc:
-        raise RuntimeError("the strip needs matplotlib: pip install 'mixip[plot]' (or run "
-                           "with --no-plot)") from exc
-    from mixip.plotting import plot_frames
-
-    frames = filmed["frames"][0]
-    every = max(1, len(frames) // 8)
-    outcome = filmed["episodes"][0]["reason"]
-    fig = plot_frames(frames[::every][:8],
-                      title=f"mixip demo --scene {scene}: a held-out closed-loop episode, "
-                            f"phase estimated ({outcome})")
-    fig.savefig(path, dpi=90)
-    plt.close(fig)

@@ -14,20 +14,35 @@ from typing import Any
 
 from mixip.validation import check_n_jobs
 
-__all__ = ["run_episodes"]
+__all__ = ["run_episodes", "run_on_scene"]
 
 CHUNKS_PER_WORKER = 4
 """Chunks per worker: enough to balance uneven episodes, few enough to build few scenes."""
 
 
+def run_on_scene(scene: Any, seeds: Sequence[int], work: Callable[[Any, int], Any],
+                 progress: Callable[[int, int], None] | None = None) -> list[Any]:
+    """``work(scene, seed)`` for every seed in turn on one built ``scene``.
+
+    ``progress(done, len(seeds))`` is called after every episode.
+    """
+    results = []
+    for seed in seeds:
+        results.append(work(scene, seed))
+        if progress is not None:
+            progress(len(results), len(seeds))
+    return results
+
+
 def _chunk(name: str, scene_params: dict[str, Any], seeds: Sequence[int],
-           work: Callable[[Any, int], Any]) -> list[Any]:
+           work: Callable[[Any, int], Any],
+           progress: Callable[[int, int], None] | None = None) -> list[Any]:
     """Build scene ``name``, run ``work(scene, seed)`` for every seed, close the scene."""
     from . import make
 
     scene = make(name, **scene_params)
     try:
-        return [work(scene, seed) for seed in seeds]
+        return run_on_scene(scene, seeds, work, progress)
     finally:
         scene.close()
 
@@ -64,18 +79,7 @@ def run_episodes(name: str, scene_params: dict[str, Any], seeds: Sequence[int],
     seeds = list(seeds)
     workers = _workers(check_n_jobs(n_jobs))
     if workers == 1:
-        from . import make
-
-        scene = make(name, **scene_params)
-        results = []
-        try:
-            for seed in seeds:
-                results.append(work(scene, seed))
-                if progress is not None:
-                    progress(len(results), len(seeds))
-        finally:
-            scene.close()
-        return results
+        return _chunk(name, scene_params, seeds, work, progress)
     from joblib import Parallel, delayed
 
     n_chunks = min(len(seeds), CHUNKS_PER_WORKER * workers)

@@ -13,6 +13,7 @@ import numpy as np
 from mixip.runtime import Loop
 from mixip.validation import check_int, check_n_jobs
 
+from .episodes import run_episodes, run_on_scene
 from .recording import EVALUATE, episode_seeds
 
 __all__ = ["evaluate", "run_episode"]
@@ -119,7 +120,6 @@ def evaluate(scene: Any, model: Any, episodes: int = 20, *, seed: int = 0,
     started = time.perf_counter()
     if isinstance(scene, str):
         from . import make
-        from .episodes import run_episodes
 
         if frame_every is not None:
             scene_params = {**scene_params, "render_mode": "rgb_array"}
@@ -137,11 +137,7 @@ def evaluate(scene: Any, model: Any, episodes: int = 20, *, seed: int = 0,
             raise ValueError(f"n_jobs={n_jobs} needs the scene's name (each worker builds its "
                              f"own scene), not a built scene")
         _check_model(scene, model, known_phase)
-        rows = []
-        for episode_seed in seeds:
-            rows.append(work(scene, episode_seed))
-            if progress is not None:
-                progress(len(rows), episodes)
+        rows = run_on_scene(scene, seeds, work, progress)
     elapsed = time.perf_counter() - started
     frames = [row.pop("frames") for row in rows] if frame_every is not None else None
     wall = sum(r["wall_s"] for r in rows)

@@ -36,7 +36,7 @@ import numpy as np
 from mixip.agents import Agent
 
 from .kinematics import ArmKinematics, JointPath, pose
-from .scene import Scene, _matrix_quaternion
+from .scene import Scene, _check_positive, _check_seconds, _check_timing, _matrix_quaternion
 from .ur_models import get_model
 
 __all__ = ["Handover", "HandoverTools"]
@@ -59,6 +59,8 @@ GRIP = np.array([0.12, 0.0, 0.02])
 TOOL_COLOURS = ((0.85, 0.2, 0.15, 1.0), (0.2, 0.65, 0.25, 1.0), (0.2, 0.35, 0.85, 1.0))
 DROP_HEIGHT = 0.5
 """A free tool below this height has been dropped, m."""
+DROPPED = "the tool was dropped"
+"""The reason of an episode whose tool fell (also the controlled arms' fault)."""
 _DOWN = np.array([0.0, 0.0, -1.0])
 
 
@@ -153,6 +155,7 @@ class Handover(Scene):
 
     agents = (Agent("giver", 6), Agent("taker", 6))
     observed = "giver"
+    faults = (DROPPED,)
 
     def __init__(self, render_mode: str | None = None, *, tools: int = 1,
                  distance: float = 1.6, meeting_point: Any = (0.0, 0.0, 1.0),
@@ -162,29 +165,17 @@ class Handover(Scene):
                  time_step: float = 1.0 / 120.0, position_gain: float = 0.8) -> None:
         if isinstance(tools, bool) or tools not in (1, 2, 3):
             raise ValueError(f"tools must be 1, 2 or 3, got {tools!r}")
-        for label, pair in (("speed", speed), ("delay", delay)):
-            if len(pair) != 2 or not 0 <= pair[0] <= pair[1] or (label == "speed"
-                                                                  and pair[0] <= 0):
-                raise ValueError(f"{label} must be a range (low, high) with 0 <= low <= "
-                                 f"high, got {pair!r}")
-        for label, value in (("distance", distance), ("radius", radius),
-                             ("grasp_tolerance", grasp_tolerance),
-                             ("place_tolerance", place_tolerance)):
-            if not (value > 0 and math.isfinite(value)):
-                raise ValueError(f"{label} must be a positive number, got {value!r}")
+        self.speed, self.delay = _check_timing(speed, delay)
+        _check_positive(distance=distance, radius=radius, grasp_tolerance=grasp_tolerance,
+                        place_tolerance=place_tolerance)
         self.tools = int(tools)
         self.distance = float(distance)
         self.meeting_point = tuple(float(v) for v in meeting_point)
         self.radius = float(radius)
-        self.speed = (float(speed[0]), float(speed[1]))
-        self.delay = (float(delay[0]), float(delay[1]))
         self.grasp_tolerance = float(grasp_tolerance)
-        if not (hold_s >= 0 and math.isfinite(hold_s)):
-            raise ValueError(f"hold_s must be a number of seconds >= 0, got {hold_s!r}")
-        self.hold_s = float(hold_s)
+        self.hold_s = _check_seconds("hold_s", hold_s)
         self.place_tolerance = float(place_tolerance)
         self.layout = _layout(self.distance, self.meeting_point, self.tools)
-        self.episode: dict[str, Any] = {}
         self._velocity = np.array(get_model("ur10").velocity)
         super().__init__(render_mode, sensor_noise=sensor_noise, time_step=time_step,
                          position_gain=position_gain)
@@ -267,16 +258,6 @@ class Handover(Scene):
             "taker_path": JointPath(np.array(t_times), np.array(t_waypoints)),
         }
 
-    @property
-    def duration(self) -> float:
-        """Length in seconds of the expert's episode (the recorded demonstration)."""
-        return self.episode["duration"]
-
-    @property
-    def time_limit(self) -> float:
-        """1.3 times the expert's duration, s."""
-        return 1.3 * self.episode["duration"]
-
     def expert_action(self) -> np.ndarray:
         """The taker's scripted joint targets one sample period ahead, shape ``(6,)``."""
         return self.episode["taker_path"](self.clock() + 1.0 / self.sample_rate_hz)
@@ -328,8 +309,6 @@ class Handover(Scene):
         self._handover_distance = math.nan
         self._taker_grasped_at = math.nan
         self._approach = math.inf     # the taker's last distance to its grasp point
-        self._waited = 0.0            # how long the giver has waited for the taker's grasp
-        self._waits: list[float] = []  # that, at every physics step
 
     # ------------------------------------------------------------------ events
     def _tool_position(self) -> np.ndarray:
@@ -380,21 +359,11 @@ class Handover(Scene):
             else:
                 self._handover_distance = self._distance("taker")
                 self._detach("giver")
-        self._waits.append(self._waited)
         self.set_target("giver", episode["giver_path"](own + dt))
         if not self._closed and own >= episode["close_at"]:
             self._closed = True
             if self._distance("giver") <= self.grasp_tolerance:
                 self._attach("giver")
-
-    def true_phase(self, t: float) -> float:
-        """The giver's phase at time ``t``: its own clock over the expert's duration.
-
-        The giver's clock stands still while it waits for the taker's grasp.
-        """
-        waits = self._waits
-        waited = waits[min(int(round(t / self.time_step)), len(waits) - 1)] if waits else 0.0
-        return min(max((t - waited) / self.duration, 0.0), 1.0)
 
     def _after_step(self, t: float) -> None:
         outcome = self.outcome
@@ -417,19 +386,13 @@ class Handover(Scene):
                 self._detach("taker")
                 self._released_at = t
         if not holds and position[2] < DROP_HEIGHT:
-            self._finish(False, "the tool was dropped", t)
+            self._finish(False, DROPPED)
         elif not holds and t >= self._released_at + 0.5:
             error = position - slot
             if np.linalg.norm(error[:2]) <= self.place_tolerance and abs(error[2]) < 0.02:
-                self._finish(True, "the tool is on the rack", t)
+                self._finish(True, "the tool is on the rack", self._released_at)
             else:
-                self._finish(False, "the tool is not on its place", t)
-
-    def _finish(self, success: bool, reason: str, t: float) -> None:
-        outcome = self.outcome
-        outcome.done, outcome.success, outcome.reason = True, success, reason
-        outcome.completed_at = self._released_at if success else math.nan
-        outcome.fields.update(self._fields())
+                self._finish(False, "the tool is not on its place")
 
     def _fields(self) -> dict[str, Any]:
         """The episode's measurements; ``None`` for what has not happened (yet)."""
@@ -441,16 +404,7 @@ class Handover(Scene):
                 "taker_grasped_at": known(self._taker_grasped_at),
                 "released_at": known(self._released_at),
                 "giver_waited": float(self._waited),
-                "dropped": self.outcome.reason == "the tool was dropped"}
-
-    def info(self) -> dict[str, Any]:
-        """The scene's info plus the task, the handover distance and the event times."""
-        return {**super().info(), **self._fields()}
-
-    def fault(self, name: str) -> str | None:
-        """``"the tool was dropped"`` once it has been, else ``None``."""
-        return "the tool was dropped" if self.outcome.reason == "the tool was dropped" else None
-
+                "dropped": self.outcome.reason == DROPPED}
 
 class HandoverTools(Handover):
     """``handover-tools``: :class:`Handover` with three tools on three racks (three tasks)."""

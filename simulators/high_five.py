@@ -30,7 +30,7 @@ import numpy as np
 from mixip.agents import Agent
 
 from .kinematics import ArmKinematics, JointPath, pose
-from .scene import Scene
+from .scene import Scene, _check_positive, _check_timing
 
 __all__ = ["HighFive"]
 
@@ -130,24 +130,15 @@ class HighFive(Scene):
                  depth_tolerance: float = 0.03, window: float = 0.3,
                  sensor_noise: float = 2e-3, time_step: float = 1.0 / 120.0,
                  position_gain: float = 0.8) -> None:
-        for label, pair in (("speed", speed), ("delay", delay)):
-            if len(pair) != 2 or not 0 <= pair[0] <= pair[1] or (label == "speed"
-                                                                  and pair[0] <= 0):
-                raise ValueError(f"{label} must be a range (low, high) with 0 <= low <= "
-                                 f"high, got {pair!r}")
-        for label, value in (("radius", radius), ("contact_tolerance", contact_tolerance),
-                             ("depth_tolerance", depth_tolerance), ("window", window)):
-            if not (value > 0 and math.isfinite(value)):
-                raise ValueError(f"{label} must be a positive number, got {value!r}")
+        self.speed, self.delay = _check_timing(speed, delay)
+        _check_positive(radius=radius, contact_tolerance=contact_tolerance,
+                        depth_tolerance=depth_tolerance, window=window)
         self.meeting_point = tuple(float(v) for v in meeting_point)
         self.radius = float(radius)
-        self.speed = (float(speed[0]), float(speed[1]))
-        self.delay = (float(delay[0]), float(delay[1]))
         self.contact_tolerance = float(contact_tolerance)
         self.depth_tolerance = float(depth_tolerance)
         self.window = float(window)
         self.layout = _layout(self.meeting_point)
-        self.episode: dict[str, Any] = {}
         self._person = np.concatenate([SHOULDER + [0.0, 0.0, -0.6],
                                        elbow_position(SHOULDER + [0.0, 0.0, -0.6])])
         super().__init__(render_mode, sensor_noise=sensor_noise, time_step=time_step,
@@ -196,16 +187,6 @@ class HighFive(Scene):
                         "robot_factor": float(f_robot), "delay": delay, "up_at": t_up,
                         "down_at": t_down, "duration": t_back + 0.3,
                         "person_path": person, "robot_path": robot}
-
-    @property
-    def duration(self) -> float:
-        """Length in seconds of the expert's episode (the recorded demonstration)."""
-        return self.episode["duration"]
-
-    @property
-    def time_limit(self) -> float:
-        """1.3 times the expert's duration, s."""
-        return 1.3 * self.episode["duration"]
 
     def expert_action(self) -> np.ndarray:
         """The UR5's scripted joint targets one sample period ahead, shape ``(6,)``."""
@@ -285,22 +266,12 @@ class HighFive(Scene):
             self._contact_at = t
             self._finish(True, "high five", t)
         elif t > episode["down_at"] + self.window:
-            self._finish(False, "the hands did not meet", t)
-
-    def _finish(self, success: bool, reason: str, t: float) -> None:
-        outcome = self.outcome
-        outcome.done, outcome.success, outcome.reason = True, success, reason
-        outcome.completed_at = t if success else math.nan
-        outcome.fields.update(self._fields())
+            self._finish(False, "the hands did not meet")
 
     def _fields(self) -> dict[str, Any]:
         return {"task": 0, "contact_at": None if math.isnan(self._contact_at)
                 else float(self._contact_at),
                 "closest": None if math.isinf(self._closest) else float(self._closest)}
-
-    def info(self) -> dict[str, Any]:
-        """The scene's info plus the contact time and the closest approach (m)."""
-        return {**super().info(), **self._fields()}
 
 
 def _z_to(direction: np.ndarray) -> list[float]:

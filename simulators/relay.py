@@ -38,9 +38,9 @@ import numpy as np
 
 from mixip.agents import Agent
 
-from .handover import GRIP, TCP_OFFSET, TOOL_HALF_EXTENTS, TOOL_MASS, _down
+from .handover import DROPPED, GRIP, TCP_OFFSET, TOOL_HALF_EXTENTS, TOOL_MASS, _down
 from .kinematics import ArmKinematics, JointPath, pose
-from .scene import Scene, _matrix_quaternion
+from .scene import Scene, _check_positive, _check_seconds, _check_timing, _matrix_quaternion
 
 __all__ = ["Brigade", "MobileMeet", "Relay"]
 
@@ -112,6 +112,7 @@ class Relay(Scene):
     """
 
     observed = "agent0"
+    faults = (DROPPED,)
     start_held = False
 
     def __init__(self, render_mode: str | None = None, *, agents: int = 3,
@@ -122,33 +123,21 @@ class Relay(Scene):
                  time_step: float = 1.0 / 120.0, position_gain: float = 0.8) -> None:
         if isinstance(agents, bool) or not isinstance(agents, int) or agents < 2:
             raise ValueError(f"agents must be an integer >= 2, got {agents!r}")
-        for label, pair in (("speed", speed), ("delay", delay)):
-            if len(pair) != 2 or not 0 <= pair[0] <= pair[1] or (label == "speed"
-                                                                  and pair[0] <= 0):
-                raise ValueError(f"{label} must be a range (low, high) with 0 <= low <= "
-                                 f"high, got {pair!r}")
-        for label, value in (("spacing", spacing), ("base_speed", base_speed),
-                             ("grasp_tolerance", grasp_tolerance),
-                             ("place_tolerance", place_tolerance)):
-            if not (value > 0 and math.isfinite(value)):
-                raise ValueError(f"{label} must be a positive number, got {value!r}")
-        if not (hold_s >= 0 and math.isfinite(hold_s)):
-            raise ValueError(f"hold_s must be a number of seconds >= 0, got {hold_s!r}")
+        self.speed, self.delay = _check_timing(speed, delay)
+        _check_positive(spacing=spacing, base_speed=base_speed, grasp_tolerance=grasp_tolerance,
+                        place_tolerance=place_tolerance)
+        self.hold_s = _check_seconds("hold_s", hold_s)
         self.n_agents = int(agents)
         self.agents = tuple(Agent(f"agent{i}", 9) for i in range(self.n_agents))
         self.spacing = float(spacing)
-        self.speed = (float(speed[0]), float(speed[1]))
-        self.delay = (float(delay[0]), float(delay[1]))
         self.base_speed = float(base_speed)
         self.grasp_tolerance = float(grasp_tolerance)
         self.place_tolerance = float(place_tolerance)
-        self.hold_s = float(hold_s)
         self.poses = _arm_poses()
         self.homes = [np.array([i * self.spacing, 0.0]) for i in range(self.n_agents)]
         self.destination = self.homes[-1] + [STATION + 0.35, 0.0]
         middle = (self.homes[-1][0] - 0.9) / 2 + 0.45
         self.camera = ((middle, 0.0, 0.6), 2.2 + 0.9 * self.n_agents, 10.0, -35.0)
-        self.episode: dict[str, Any] = {}
         self._bases: dict[str, np.ndarray] = {}
         self._base_targets: dict[str, np.ndarray] = {}
         super().__init__(render_mode, sensor_noise=sensor_noise, time_step=time_step,
@@ -252,26 +241,10 @@ class Relay(Scene):
         """Base pose ``(x, y, yaw)`` of a taker reaching back to a tool centred at ``meet``."""
         return np.array([meet[0] + STATION, meet[1], 0.0])
 
-    @property
-    def duration(self) -> float:
-        """Length in seconds of the expert's episode (the recorded demonstration)."""
-        return self.episode["duration"]
-
-    @property
-    def time_limit(self) -> float:
-        """1.3 times the expert's duration, s."""
-        return 1.3 * self.episode["duration"]
-
     def expert_action(self) -> np.ndarray:
         """The controlled agents' scripted targets one sample period ahead, ``(9 (N-1),)``."""
         t = self.clock() + 1.0 / self.sample_rate_hz
         return np.concatenate([path(t) for path in self.episode["paths"][1:]])
-
-    def true_phase(self, t: float) -> float:
-        """Agent 0's phase: its own clock (standing still while it waits) over the duration."""
-        waits = self._waits
-        waited = waits[min(int(round(t / self.time_step)), len(waits) - 1)] if waits else 0.0
-        return min(max((t - waited) / self.duration, 0.0), 1.0)
 
     # ------------------------------------------------------------------ world
     def _platform(self, centre: np.ndarray) -> int:
@@ -323,8 +296,6 @@ class Relay(Scene):
         self._approach = {a.name: math.inf for a in self.agents}
         self._tcp_before = {a.name: np.full(3, np.inf) for a in self.agents}
         self._released_at = math.nan
-        self._waited = 0.0
-        self._waits: list[float] = []
         self._passes = 0
         if self.start_held:
             self._attach("agent0", snap=True)
@@ -400,7 +371,6 @@ class Relay(Scene):
                 and "agent1" not in holds):
             self._waited += dt                        # hold still, waiting for the grasp
             own -= dt
-        self._waits.append(self._waited)
         self.set_target("agent0", episode["paths"][0](own + dt))
         if (not holds and self._passes == 0 and episode["source"] is not None
                 and own >= episode["grasps"][0]):
@@ -452,34 +422,19 @@ class Relay(Scene):
                 holds.clear()                                   # waited enough: let go
         position = self._tool_frame()[:3, 3]
         if not holds and position[2] < DROP_HEIGHT:
-            self._finish(False, "the tool was dropped", t)
+            self._finish(False, DROPPED)
         elif not holds and self._passes < 0:
-            self._finish(False, "the tool was not picked up", t)
+            self._finish(False, "the tool was not picked up")
         elif not holds and t >= self._released_at + 0.5:
             error = position - [*self.destination, PLATFORM_TOP + TOOL_HALF_EXTENTS[2]]
             if np.linalg.norm(error[:2]) <= self.place_tolerance and abs(error[2]) < 0.02:
-                self._finish(True, "the tool is on the destination", t)
+                self._finish(True, "the tool is on the destination", self._released_at)
             elif not math.isnan(self._released_at):
-                self._finish(False, "the tool is not on its place", t)
-
-    def _finish(self, success: bool, reason: str, t: float) -> None:
-        outcome = self.outcome
-        outcome.done, outcome.success, outcome.reason = True, success, reason
-        outcome.completed_at = self._released_at if success else math.nan
-        outcome.fields.update(self._fields())
+                self._finish(False, "the tool is not on its place")
 
     def _fields(self) -> dict[str, Any]:
         return {"task": 0, "passes": max(self._passes, 0), "giver_waited": float(self._waited),
-                "dropped": self.outcome.reason == "the tool was dropped"}
-
-    def info(self) -> dict[str, Any]:
-        """The scene's info plus the handovers done so far and agent 0's wait."""
-        return {**super().info(), **self._fields()}
-
-    def fault(self, name: str) -> str | None:
-        """``"the tool was dropped"`` once it has been, else ``None``."""
-        return "the tool was dropped" if self.outcome.reason == "the tool was dropped" else None
-
+                "dropped": self.outcome.reason == DROPPED}
 
 class Brigade(Relay):
     """``brigade``: 3 (to 5) agents fetch a tool from a random platform and pass it on."""

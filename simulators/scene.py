@@ -18,8 +18,9 @@ sampled (with the scene's sensor noise): the observed columns feed :class:`Scene
 all of them a recording (:meth:`Scene.samples`).
 
 A scene subclass builds its world in :meth:`Scene._build`, draws an episode in
-:meth:`Scene._draw`, drives its script in :meth:`Scene._before_step` and checks its events
-in :meth:`Scene._after_step`.
+:meth:`Scene._draw` (into :attr:`Scene.episode`, with its ``duration``), drives its script
+in :meth:`Scene._before_step` and checks its events in :meth:`Scene._after_step`, deciding
+the episode with :meth:`Scene._finish`.
 """
 
 from __future__ import annotations
@@ -126,6 +127,8 @@ class Scene(gymnasium.Env):
     observed: str = ""
     #: Size of ``rgb_array`` frames.
     render_size = (320, 240)
+    #: Reasons of a failed episode that are also faults of the controlled robots.
+    faults: tuple[str, ...] = ()
     #: The camera of ``rgb_array`` frames: target (m), distance (m), yaw and pitch (deg).
     camera: tuple[tuple[float, float, float], float, float, float] = ((0.0, 0.0, 0.9), 3.2,
                                                                       30.0, -25.0)
@@ -158,6 +161,9 @@ class Scene(gymnasium.Env):
         self._next_sample = 0
         self._noise = np.random.default_rng(0)
         self._episode_ready = False
+        self.episode: dict[str, Any] = {}
+        self._waited = 0.0                    # how long the observed agent has stood waiting
+        self._waits: list[float] = []         # that, at every physics step
         self._frame_every: float | None = None
         self._frames: list[tuple[float, np.ndarray]] = []
         n_joints = sum(a.dofs for a in self.agents)
@@ -205,13 +211,27 @@ class Scene(gymnasium.Env):
 
     @property
     def duration(self) -> float:
-        """Length in seconds of the expert's episode (the recorded demonstration)."""
-        raise NotImplementedError
+        """Length in seconds of the expert's episode (the recorded demonstration).
+
+        ``episode["duration"]``, which :meth:`_draw` plans.
+        """
+        return self.episode["duration"]
 
     @property
     def time_limit(self) -> float:
-        """Simulated seconds after which an undecided episode is truncated."""
-        raise NotImplementedError
+        """Simulated seconds after which an undecided episode is truncated: 1.3 x duration."""
+        return 1.3 * self.duration
+
+    def _fields(self) -> dict[str, Any]:
+        """The scene's own measurements so far, merged into :meth:`info`."""
+        return {}
+
+    def _finish(self, success: bool, reason: str, completed_at: float = math.nan) -> None:
+        """Decide the episode: its outcome, the time of success and the measurements."""
+        outcome = self.outcome
+        outcome.done, outcome.success, outcome.reason = True, success, reason
+        outcome.completed_at = completed_at if success else math.nan
+        outcome.fields.update(self._fields())
 
     def expert_action(self) -> np.ndarray:
         """The scripted expert's targets of the controlled agents one sample period ahead."""
@@ -295,6 +315,7 @@ class Scene(gymnasium.Env):
         while (self._steps + 0.5) * dt <= self._time:
             t = self._steps * dt
             self._before_step(t)
+            self._waits.append(self._waited)
             self._p.stepSimulation(physicsClientId=self.client)
             self._steps += 1
             t = self._steps * dt
@@ -345,8 +366,15 @@ class Scene(gymnasium.Env):
         return times, np.array([q for _, q in self._samples])
 
     def true_phase(self, t: float) -> float:
-        """The observed agent's phase at time ``t``: ``t`` over the expert's duration."""
-        return min(max(t / self.duration, 0.0), 1.0)
+        """The observed agent's phase at time ``t``: its own clock over the expert's duration.
+
+        The observed agent's clock is the scene's, less ``_waited``: the time it has stood
+        still waiting for a controlled agent (a giver for the taker's grasp), as the scene's
+        :meth:`_before_step` counts it; it is logged every physics step.
+        """
+        waits = self._waits
+        waited = waits[min(int(round(t / self.time_step)), len(waits) - 1)] if waits else 0.0
+        return min(max((t - waited) / self.duration, 0.0), 1.0)
 
     @property
     def finished(self) -> bool:
@@ -372,6 +400,7 @@ class Scene(gymnasium.Env):
         p.setGravity(0.0, 0.0, -9.81, physicsClientId=client)
         self.arms = {}
         self.outcome = Outcome()
+        self._waited, self._waits = 0.0, []
         self._steps, self._time = 0, 0.0
         self._samples, self._next_sample = [], 0
         episode, noise = self.np_random.spawn(2)
@@ -421,7 +450,7 @@ class Scene(gymnasium.Env):
     def info(self) -> dict[str, Any]:
         """The simulated time, the outcome so far and the scene's measurements."""
         return {"t": self._time, "success": self.outcome.success, "done": self.outcome.done,
-                "reason": self.outcome.reason, **self.outcome.fields}
+                "reason": self.outcome.reason, **self.outcome.fields, **self._fields()}
 
     def render(self) -> np.ndarray | None:
         """An RGB frame, shape ``(height, width, 3)`` (``rgb_array``), else ``None``."""
@@ -463,8 +492,12 @@ class Scene(gymnasium.Env):
         return {a.name: SceneRobot(self, a.name) for a in self.agents if a.name != self.observed}
 
     def fault(self, name: str) -> str | None:
-        """Why the agent ``name`` cannot go on (e.g. a dropped tool), or ``None``."""
-        return None
+        """Why the agent ``name`` cannot go on, or ``None``.
+
+        The episode's reason once it failed with one of :attr:`faults` (a dropped tool).
+        """
+        reason = self.outcome.reason
+        return reason if reason in self.faults else None
 
 
 class SceneSensor:
@@ -561,6 +594,29 @@ class SceneRobot:
 
     def close(self) -> None:
         """Nothing to release (the scene owns the physics)."""
+
+
+def _check_timing(speed: Any, delay: Any) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The experts' ranges of duration factors (low > 0) and of reaction delays, as floats."""
+    for label, pair in (("speed", speed), ("delay", delay)):
+        if len(pair) != 2 or not 0 <= pair[0] <= pair[1] or (label == "speed" and pair[0] <= 0):
+            raise ValueError(f"{label} must be a range (low, high) with 0 <= low <= high, got "
+                             f"{pair!r}")
+    return (float(speed[0]), float(speed[1])), (float(delay[0]), float(delay[1]))
+
+
+def _check_positive(**values: Any) -> None:
+    """Raise naming the first of ``values`` that is not a positive finite number."""
+    for label, value in values.items():
+        if not (value > 0 and math.isfinite(value)):
+            raise ValueError(f"{label} must be a positive number, got {value!r}")
+
+
+def _check_seconds(label: str, value: Any) -> float:
+    """``value`` as a float if it is a finite number of seconds >= 0, else raise."""
+    if not (value >= 0 and math.isfinite(value)):
+        raise ValueError(f"{label} must be a number of seconds >= 0, got {value!r}")
+    return float(value)
 
 
 def _matrix_quaternion(rotation: np.ndarray) -> list[float]:
