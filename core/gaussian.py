@@ -12,8 +12,10 @@ block alone; the controlled weights follow exactly by Gaussian regression
 (:class:`Regression`) whenever a prediction is asked for.
 
 All covariance updates are written as ``Sigma - V^T V`` (a symmetric downdate with ``V``
-from a Cholesky solve) or ``B^T B`` (information form), so covariances stay symmetric
-positive semi-definite; no explicit inverse is formed.
+from a Cholesky factor) or ``B^T B`` (information form), so covariances stay symmetric
+positive semi-definite. The one inverse formed is that of the ``P x P`` triangular factor
+of a single reading's innovation covariance (LAPACK ``trtri``), which at that size is as
+accurate as the triangular solves it replaces and costs one call instead of two.
 """
 
 from __future__ import annotations
@@ -59,12 +61,15 @@ _LAPACK: tuple = ()
 
 
 def _lapack() -> tuple:
-    """``(dpotrf, dtrtrs)`` from scipy's LAPACK, imported on first use (import time)."""
+    """``(dpotrf, dtrtri, dgemm)`` from scipy's LAPACK and BLAS, on first use.
+
+    (Imported late for ``import mixip``'s time.)
+    """
     global _LAPACK
     if not _LAPACK:
-        from scipy.linalg import lapack
+        from scipy.linalg import blas, lapack
 
-        _LAPACK = (lapack.dpotrf, lapack.dtrtrs)
+        _LAPACK = (lapack.dpotrf, lapack.dtrtri, blas.dgemm)
     return _LAPACK
 
 
@@ -194,7 +199,7 @@ class BlockPosterior:
     def responsibilities(self) -> np.ndarray:
         """Posterior over components ``p(k | readings)``, shape ``(K,)`` (log-space softmax)."""
         if self.log_weights.shape[0] == 1 and math.isfinite(self.log_weights[0]):
-            return np.ones(1)
+            return np.array([1.0])
         lw = self.log_weights - logsumexp(self.log_weights)
         return np.exp(lw)
 
@@ -231,26 +236,31 @@ class BlockPosterior:
             The posterior, with ``log_weights`` increased by each component's exact
             predictive log density of the reading.
         """
-        potrf, trtrs = _lapack()
+        potrf, trtri, gemm = _lapack()
         k, m = self.means.shape
         p = self.n_dofs
         n = m // p
-        cross = phi @ self.covs.reshape(k, p, n, m)               # H Sigma, (K, P, M)
-        innov_cov = cross.reshape(k, p, p, n) @ phi                # H Sigma H^T, (K, P, P)
-        innov_cov.reshape(k, -1)[:, ::p + 1] += alpha              # + alpha I (eq. 3.19)
-        resid = z - self.means.reshape(k, p, n) @ phi              # z - H mu,  (K, P)
-        means, covs, loglik = np.empty_like(self.means), np.empty_like(self.covs), np.empty(k)
-        for c in range(k):             # LAPACK on P x P: numpy.linalg's overhead is 10x this
-            chol, info = potrf(innov_cov[c], lower=1, clean=1)
+        means, covs, loglik = self.means.copy(), self.covs.copy(), np.empty(k)
+        # One reading is small work: LAPACK/BLAS are called directly (numpy.linalg's
+        # overhead is 10x the P x P work) and ``.dot`` is used where it costs less than ``@``.
+        for c in range(k):
+            cross = phi @ self.covs[c].reshape(p, n, m)            # H Sigma, (P, M)
+            innov_cov = cross.reshape(p, p, n).dot(phi)            # H Sigma H^T, (P, P)
+            innov_cov.ravel()[::p + 1] += alpha                    # + alpha I (eq. 3.19)
+            resid = z - self.means[c].reshape(p, n).dot(phi)       # z - H mu, (P,)
+            chol, info = potrf(innov_cov, lower=1, clean=1, overwrite_a=1)
             if info:
                 raise np.linalg.LinAlgError(
                     "the innovation covariance of a reading is not positive definite; "
                     "increase the observation noise")
-            v = trtrs(chol, cross[c], lower=1)[0]                  # L^-1 H Sigma, (P, M)
-            u = trtrs(chol, resid[c], lower=1)[0]                  # L^-1 r, (P,)
-            means[c] = self.means[c] + u @ v                       # eq. 3.17
-            np.subtract(self.covs[c], v.T @ v, out=covs[c])        # eq. 3.18 as Sigma - V^T V
-            loglik[c] = -0.5 * (u @ u + 2.0 * np.log(chol.diagonal()).sum() + p * LOG_2PI)
+            inv_chol = trtri(chol, lower=1)[0]                     # L^-1, (P, P)
+            v = inv_chol.dot(cross)                                # V = L^-1 H Sigma, (P, M)
+            u = inv_chol.dot(resid)                                # L^-1 r, (P,)
+            means[c] += u.dot(v)                                   # eq. 3.17
+            gemm(-1.0, v.T, v.T, beta=1.0, c=covs[c].T, trans_b=1,  # eq. 3.18: Sigma - V^T V,
+                 overwrite_c=1)                                    # in place (Sigma symmetric)
+            log_det = sum(map(math.log, chol.diagonal().tolist()))
+            loglik[c] = -0.5 * (u.dot(u) + 2.0 * log_det + p * LOG_2PI)
         return BlockPosterior(means, covs, self.log_weights + loglik, p, self.n_steps + 1)
 
     def condition_batch(self, phis: np.ndarray, readings: np.ndarray,
@@ -464,34 +474,37 @@ class Regression:
         """The controlled DOFs at one phase: means ``(K, Q)``, covariances ``(K, Q, Q)``.
 
         With ``Phi_c = I_Q kron phi^T`` (``phi`` the basis row, shape ``(N,)``): mean
-        ``Phi_c mu_c + (Phi_c A) (m - mu_o)`` and covariance
+        ``Phi_c (mu_c - A mu_o) + (Phi_c A) m`` and covariance
         ``Phi_c S Phi_c^T + (Phi_c A) V (Phi_c A)^T`` (noise-free), equal to
         :func:`trajectory_moments` of :meth:`predict` at that phase. Through ``Phi_c A``
         (``(Q, M)``) a point costs ``O(K Q M^2)`` instead of ``O(K Mc^3)``: the online
         command's path.
         """
-        gain_blocks, mean_c, resid_pairs, (p_i, p_j), (n_i, n_j) = self._point_form(phi.size)
-        proj = phi @ gain_blocks                                       # (K, Q, M)
-        delta = posterior.means - self.mean_o
-        means = mean_c @ phi + (proj @ delta[:, :, None])[:, :, 0]
-        k, q = means.shape
-        upper = resid_pairs @ (phi[n_i] * phi[n_j])                    # phi^T S_pq phi, p <= q
-        covs = np.empty((k, q, q))
-        covs[:, p_i, p_j] = upper
-        covs[:, p_j, p_i] = upper
-        spread = proj @ posterior.covs @ proj.transpose(0, 2, 1)
-        covs += 0.5 * (spread + spread.transpose(0, 2, 1))
+        gain, offset, residual = self._point_form(phi.size)
+        k = gain.shape[0]
+        q = offset.shape[1]
+        means, covs = np.empty((k, q)), np.empty((k, q, q))
+        for c in range(k):            # 2-D products with .dot: the per-call cost dominates
+            proj = phi @ gain[c]                                       # Phi_c A, (Q, M)
+            means[c] = offset[c].dot(phi) + proj.dot(posterior.means[c])
+            cov = proj.dot(posterior.covs[c]).dot(proj.T)              # (Phi_c A) V (.)^T
+            cov += (phi @ residual[c]).reshape(q, q, -1).dot(phi)      # Phi_c S Phi_c^T
+            np.multiply(cov + cov.T, 0.5, out=covs[c])
         return means, covs
 
     def _point_form(self, n_b: int) -> tuple:
-        """``A`` and ``S`` arranged for :meth:`predict_at` (computed once per basis size)."""
+        """``A``, ``mu_c - A mu_o`` and ``S`` arranged for :meth:`predict_at` by DOF.
+
+        Shapes ``(K, Q, N, M)``, ``(K, Q, N)`` and ``(K, Q, N, Mc)``; computed once per
+        basis size.
+        """
         cache = self.__dict__.setdefault("_point_cache", {})
         if n_b not in cache:
             k, mc, m = self.gain.shape
             q = mc // n_b
-            cache[n_b] = (self.gain.reshape(k, q, n_b, m), self.mean_c.reshape(k, q, n_b),
-                          _residual_pairs(self.residual_cov, q, n_b), np.triu_indices(q),
-                          np.triu_indices(n_b))
+            offset = self.mean_c - np.einsum("kcm,km->kc", self.gain, self.mean_o)
+            cache[n_b] = (self.gain.reshape(k, q, n_b, m), offset.reshape(k, q, n_b),
+                          self.residual_cov.reshape(k, q, n_b, mc))
         return cache[n_b]
 
     def predict(self, posterior: BlockPosterior) -> tuple[np.ndarray, np.ndarray]:
@@ -500,34 +513,6 @@ class Regression:
         means = self.mean_c + np.einsum("kcm,km->kc", self.gain, delta)
         covs = self.residual_cov + self.gain @ posterior.covs @ self.gain.transpose(0, 2, 1)
         return means, 0.5 * (covs + covs.transpose(0, 2, 1))
-
-
-def _residual_pairs(residual_cov: np.ndarray, q: int, n_b: int) -> np.ndarray:
-    """The residual covariance arranged for ``phi^T S_pq phi`` over DOF pairs ``p <= q``.
-
-    ``phi^T S_pq phi = sum_{n <= m} phi_n phi_m (S[p n, q m] + S[p m, q n]) / (1 + [n = m])``:
-    with the pair products ``phi_n phi_m`` (``n <= m``) one product of shape
-    ``(K, Q (Q + 1) / 2, N (N + 1) / 2)`` gives the upper triangle of the command's residual
-    covariance, a quarter of the reads of the full ``(K, Q N Q N)`` contraction.
-
-    Parameters
-    ----------
-    residual_cov : ndarray, shape (K, Q N, Q N)
-    q, n_b : int
-        ``Q`` and ``N``.
-
-    Returns
-    -------
-    ndarray, shape (K, Q (Q + 1) / 2, N (N + 1) / 2), C-contiguous
-    """
-    k = residual_cov.shape[0]
-    blocks = residual_cov.reshape(k, q, n_b, q, n_b).transpose(0, 1, 3, 2, 4)  # [k,p,q,n,m]
-    p_i, p_j = np.triu_indices(q)
-    n_i, n_j = np.triu_indices(n_b)
-    upper = blocks[:, p_i, p_j]                                     # (K, Q2, N, N)
-    pairs = upper[:, :, n_i, n_j] + upper[:, :, n_j, n_i]
-    pairs[:, :, n_i == n_j] *= 0.5
-    return np.ascontiguousarray(pairs)
 
 
 def trajectory_moments(phis: np.ndarray, means: np.ndarray, covs: np.ndarray, n_dofs: int, *,

@@ -654,8 +654,10 @@ class InteractionPrimitives:
         The most probable component for ``prediction="hard"`` (or a single component),
         else the moment-matched mixture (:func:`mixip.gaussian.mixture_moments`).
         """
-        if self.prediction == "hard" or responsibilities.shape[0] == 1:
-            best = int(np.argmax(responsibilities))
+        if responsibilities.shape[0] == 1:
+            return means[0], covs[0]
+        if self.prediction == "hard":
+            best = int(responsibilities.argmax())
             return means[best], covs[best]
         return mixture_moments(responsibilities, means, covs)
 

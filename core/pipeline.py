@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import operator
 import weakref
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -239,9 +240,14 @@ class ValidateReading(_Handler):
             ctx.halt(f"expected a reading with {p} values (agent {s.model.observed!r}), "
                      f"got shape {z.shape}")
             return
-        # one comparison on the usual path (NaN fails it too); the reasons on the other
-        good = (((s.plausible[0] <= z) & (z <= s.plausible[1])).all() if s.plausible
-                else np.isfinite(z).all() and np.abs(z).max() <= _MAX_READING)
+        # on the usual path, comparisons of Python floats (NaN fails them too; a few values
+        # compare faster so than through numpy's reductions); the reasons on the other
+        if s.plausible_lists is not None:
+            values = z.tolist()
+            low, high = s.plausible_lists
+            good = all(map(operator.le, low, values)) and all(map(operator.le, values, high))
+        else:
+            good = bool(np.isfinite(z).all()) and np.abs(z).max() <= _MAX_READING
         if not good:
             ctx.halt(self._reason(z))
             return
@@ -304,7 +310,7 @@ class Condition(_Handler):
 
     def __call__(self, ctx: StepContext) -> None:
         s = self.session
-        ctx.basis_row = s.model.basis_(np.array([ctx.estimate.phase]))[0]
+        ctx.basis_row = s.basis_row(ctx.estimate.phase)
         own = ctx.estimate.posterior
         previous, s.previous_reading = s.previous_reading, (ctx.basis_row, ctx.z)
         if own is None:
@@ -418,7 +424,7 @@ class Session:
         self.plausibility = (None if plausibility is None
                              else check_positive_float(plausibility, "plausibility",
                                                        allow_zero=True))
-        self.plausible = self._plausible_range(model)
+        self._set_plausible(model)
         if blas_threads is not None:
             check_int(blas_threads, "blas_threads", minimum=1)
         self.blas_threads = blas_threads
@@ -450,13 +456,16 @@ class Session:
             _BlasLimit.acquire(blas_threads)
             self._release = weakref.finalize(self, _BlasLimit.release)
 
-    def _plausible_range(self, model: InteractionPrimitives
-                         ) -> tuple[np.ndarray, np.ndarray] | None:
+    def _set_plausible(self, model: InteractionPrimitives) -> None:
+        """``plausible``: the range a reading must lie in (``None``: no check), and as lists."""
+        self.plausible: tuple[np.ndarray, np.ndarray] | None = None
+        self.plausible_lists: tuple[list[float], list[float]] | None = None
         if self.plausibility is None:
-            return None
+            return
         low, high = model.observed_range()
         margin = self.plausibility * float(np.max(high - low, initial=0.0))
-        return low - margin, high + margin
+        self.plausible = (low - margin, high + margin)
+        self.plausible_lists = (self.plausible[0].tolist(), self.plausible[1].tolist())
 
     def close(self) -> None:
         """Give back the BLAS thread limit (if this was the last limiting session open).
@@ -574,7 +583,7 @@ class Session:
         demo[:, m.controlled_dofs_] = rows
         m.partial_fit(DemonstrationSet([demo], m.agents_))
         self.prior = m.observed_prior_
-        self.plausible = self._plausible_range(m)
+        self._set_plausible(m)
         self.reset()
         return m
 
@@ -590,10 +599,20 @@ class Session:
         given, is the basis at ``phase`` already evaluated by the caller.
         """
         m = self.model
-        phi = m.basis_(np.array([phase]))[0] if basis_row is None else basis_row
+        phi = self.basis_row(phase) if basis_row is None else basis_row
         means, covs = m._regression.predict_at(phi, self.posterior)
         covs = m._calibrated(covs, max(phase - self.lookahead, 0.0))
         return m._combined(self.posterior.responsibilities, means, covs)
+
+    def basis_row(self, phase: float) -> np.ndarray:
+        """The model's basis at one phase, shape ``(N,)``.
+
+        Through the basis's optional ``row(phase)`` (the built-in bases have it: the same
+        numbers without the checks of an array of phases), else ``basis([phase])[0]``.
+        """
+        basis = self.model.basis_
+        row = getattr(basis, "row", None)
+        return row(phase) if row is not None else basis(np.array([phase]))[0]
 
     def predict(self, at: Any = None) -> Prediction:
         """Prediction of the controlled agents from everything observed so far."""

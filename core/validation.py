@@ -102,6 +102,16 @@ def check_phase(value: Any, name: str = "phase") -> float:
     more than one value do not (a phase given as ``[0.3]`` is a mistake to report, not to
     guess at).
     """
+    if type(value) is not float and type(value) is not np.float64:  # else: the fast path
+        value = _real_phase(value, name)
+    value = float(value)
+    if not 0.0 <= value <= 1.0:          # also rejects NaN
+        raise ValueError(f"{name} must lie in [0, 1], got {value!r}")
+    return value
+
+
+def _real_phase(value: Any, name: str) -> float:
+    """``value`` as a number for :func:`check_phase`, or the error that it is none."""
     if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf":
         value = value.item()
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -109,9 +119,6 @@ def check_phase(value: Any, name: str = "phase") -> float:
             not isinstance(value, str) else ""
         raise ValueError(f"{name} must be one number in [0, 1], got "
                          f"{type(value).__name__}{shape} {value!r:.40}")
-    value = float(value)
-    if not 0.0 <= value <= 1.0:          # also rejects NaN
-        raise ValueError(f"{name} must lie in [0, 1], got {value!r}")
     return value
 
 

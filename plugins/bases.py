@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -39,24 +40,42 @@ class _Basis:
         return f"{type(self).__name__}(n_basis={self.n_basis}, h={self.h:.3g}, " \
                f"normalize={self.normalize})"
 
-    def _values(self, phases: np.ndarray) -> np.ndarray:
-        """Values ``(n_phases, n_basis)`` before normalisation."""
+    def _values(self, phases: np.ndarray | float) -> np.ndarray:
+        """Values before normalisation.
+
+        ``(n_phases, n_basis)`` for phases of shape ``(n_phases, 1)``; ``(n_basis,)`` for
+        one phase (a float).
+        """
         raise NotImplementedError
 
     def _raw(self, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Values and derivatives, each ``(n_phases, n_basis)``, before normalisation."""
+        """Values and derivatives before normalisation, each ``(n_phases, n_basis)``.
+
+        ``phases`` has shape ``(n_phases, 1)``.
+        """
         raise NotImplementedError
 
     def __call__(self, phases: Any) -> np.ndarray:
         """Design matrix, shape ``(n_phases, n_basis)``."""
-        b = self._values(_phases(phases))
-        if self.normalize:
-            b = b / b.sum(axis=1, keepdims=True)
-        return b
+        return self._normalized(self._values(_phases(phases)[:, None]))
+
+    def row(self, phase: float) -> np.ndarray:
+        """The design matrix's row at one phase, shape ``(n_basis,)``: ``self([phase])[0]``.
+
+        The online path (one reading per call), without the checks of an array of phases.
+        """
+        value = float(phase)
+        if not math.isfinite(value):
+            raise ValueError(f"phase must be a finite number, got {phase!r}")
+        return self._normalized(self._values(value))
+
+    def _normalized(self, b: np.ndarray) -> np.ndarray:
+        """Rows (the last axis) divided by their sums, when ``normalize``."""
+        return b / b.sum(axis=-1, keepdims=True) if self.normalize else b
 
     def derivative(self, phases: Any) -> np.ndarray:
         """Derivative of the design matrix with respect to the phase, ``(n_phases, n_basis)``."""
-        b, db = self._raw(_phases(phases))
+        b, db = self._raw(_phases(phases)[:, None])
         if not self.normalize:
             return db
         s = b.sum(axis=1, keepdims=True)
@@ -92,13 +111,13 @@ class GaussianBasis(_Basis):
         self.centers = np.linspace(0.0, 1.0, self.n_basis)
         self.h = self.width if self.width is not None else (1.0 / (self.n_basis - 1)) ** 2
 
-    def _values(self, phases: np.ndarray) -> np.ndarray:
-        diff = phases[:, None] - self.centers[None, :]
+    def _values(self, phases: np.ndarray | float) -> np.ndarray:
+        diff = phases - self.centers
         return np.exp(diff * diff * (-0.5 / self.h))  # eq. 3.12
 
     def _raw(self, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         b = self._values(phases)
-        return b, -(phases[:, None] - self.centers[None, :]) / self.h * b
+        return b, -(phases - self.centers) / self.h * b
 
 
 class VonMisesBasis(_Basis):
@@ -125,13 +144,13 @@ class VonMisesBasis(_Basis):
         self.centers = np.arange(self.n_basis) / self.n_basis
         self.h = self.width if self.width is not None else (2.0 * np.pi / self.n_basis) ** 2
 
-    def _values(self, phases: np.ndarray) -> np.ndarray:
-        angle = 2.0 * np.pi * (phases[:, None] - self.centers[None, :])
+    def _values(self, phases: np.ndarray | float) -> np.ndarray:
+        angle = 2.0 * np.pi * (phases - self.centers)
         return np.exp((np.cos(angle) - 1.0) / self.h)  # eq. 3.13 times exp(-1/h)
 
     def _raw(self, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         b = self._values(phases)
-        angle = 2.0 * np.pi * (phases[:, None] - self.centers[None, :])
+        angle = 2.0 * np.pi * (phases - self.centers)
         return b, -2.0 * np.pi * np.sin(angle) / self.h * b
 
 

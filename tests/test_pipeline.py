@@ -60,6 +60,7 @@ def test_lookahead_commands_ahead(fitted, handover):
     (np.zeros(6), {"phase": True}, r"phase must be one number in \[0, 1\], got bool"),
     (np.zeros(6), {"phase": 2.0}, r"phase must lie in \[0, 1\], got 2.0"),
     (np.zeros(6), {"phase": -1.0}, r"phase must lie in \[0, 1\], got -1.0"),
+    (np.zeros(6), {"phase": np.float64(2.0)}, r"phase must lie in \[0, 1\], got 2.0"),
     (np.zeros(6), {"phase": 1e9}, r"phase must lie in \[0, 1\], got 1000000000.0"),
     (np.zeros(6), {"phase": float("nan")}, r"phase must lie in \[0, 1\], got nan"),
 ])
