@@ -56,10 +56,17 @@ def as_finite_array(value: Any, name: str, *, ndim: int, columns: int | None = N
     return arr
 
 
-def check_int(value: Any, name: str, *, minimum: int) -> int:
-    """Return ``value`` as an ``int`` if it is an integer ``>= minimum``, else raise."""
+def check_int(value: Any, name: str, *, minimum: int, below: int | None = None,
+              below_what: str = "") -> int:
+    """Return ``value`` as an ``int`` if it is an integer ``>= minimum``, else raise.
+
+    With ``below``, the integer must also be ``< below``; ``below_what`` names that bound
+    in the message (e.g. ``"the dimension D"``).
+    """
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    if below is not None and value >= below:
+        raise ValueError(f"{name} must be < {below_what} ({below}), got {value}")
     return int(value)
 
 

@@ -21,13 +21,12 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from numbers import Integral
 from typing import NamedTuple
 
 import numpy as np
 from scipy.special import logsumexp
 
-from mixip.validation import as_generator
+from mixip.validation import as_generator, check_int, check_positive_float
 
 __all__ = [
     "MPPCAConvergenceWarning",
@@ -129,27 +128,6 @@ def _check_X(X: np.ndarray) -> np.ndarray:
     if not np.all(np.isfinite(X)):
         raise ValueError("X contains NaN or inf")
     return X
-
-
-def _check_int(name: str, value: object, low: int, high: int | None = None, what: str = "") -> int:
-    """Check ``low <= value`` (and ``value < high`` if given) for an integer ``value``."""
-    if isinstance(value, bool) or not isinstance(value, Integral):
-        raise ValueError(f"{name} must be an integer, got {value!r}")
-    if value < low:
-        raise ValueError(f"{name} must be >= {low}, got {value}")
-    if high is not None and value >= high:
-        raise ValueError(f"{name} must be < {what} ({high}), got {value}")
-    return int(value)
-
-
-
-def _check_positive(name: str, value: float, allow_zero: bool = False) -> float:
-    """Check that ``value`` is a finite number ``> 0`` (or ``>= 0`` with ``allow_zero``)."""
-    value = float(value)
-    if not np.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"{name} must be a finite number {bound}, got {value}")
-    return value
 
 
 # --------------------------------------------------------------------------------------------
@@ -295,7 +273,8 @@ def ppca_closed_form(X: np.ndarray, latent_dim: int) -> tuple[np.ndarray, np.nda
         zero when the sample covariance has rank ``<= L``.
     """
     X = _check_X(X)
-    latent_dim = _check_int("latent_dim", latent_dim, 1, X.shape[1], "the dimension D")
+    latent_dim = check_int(latent_dim, "latent_dim", minimum=1, below=X.shape[1],
+                           below_what="the dimension D")
     mean, eigvals, eigvecs = _spectrum(X)
     W, sigma2 = _ppca_from_spectrum(eigvals, eigvecs, X.shape[1], latent_dim)
     return mean, W, sigma2
@@ -327,7 +306,8 @@ def choose_latent_dim(X: np.ndarray, *, energy: float = 0.95, max_dim: int | Non
     if not 0.0 < energy <= 1.0:
         raise ValueError(f"energy must satisfy 0 < energy <= 1, got {energy}")
     max_dim = n_features - 1 if max_dim is None else max_dim
-    max_dim = _check_int("max_dim", max_dim, 1, n_features, "the dimension D")
+    max_dim = check_int(max_dim, "max_dim", minimum=1, below=n_features,
+                        below_what="the dimension D")
     _, eigvals, _ = _spectrum(X)
     total = eigvals.sum()
     if total <= 0.0:
@@ -550,7 +530,7 @@ def fit_mppca(
     """
     X = _check_X(X)
     n_samples, n_features = X.shape
-    n_components = _check_int("n_components", n_components, 1)
+    n_components = check_int(n_components, "n_components", minimum=1)
     if n_components > n_samples:
         raise ValueError(
             f"n_components must be <= the number of samples ({n_samples}), got {n_components}"
@@ -561,11 +541,12 @@ def fit_mppca(
             f"n_components must be <= the number of distinct samples ({n_distinct}), "
             f"got {n_components}"
         )
-    latent_dim = _check_int("latent_dim", latent_dim, 1, n_features, "the dimension D")
+    latent_dim = check_int(latent_dim, "latent_dim", minimum=1, below=n_features,
+                           below_what="the dimension D")
     rng = as_generator(rng, allow_none=False)
-    max_iter = _check_int("max_iter", max_iter, 1)
-    tol = _check_positive("tol", tol, allow_zero=True)
-    floor = _check_positive("min_noise_variance", min_noise_variance)
+    max_iter = check_int(max_iter, "max_iter", minimum=1)
+    tol = check_positive_float(tol, "tol", allow_zero=True)
+    floor = check_positive_float(min_noise_variance, "min_noise_variance")
     if init not in ("kmeans", "random"):
         raise ValueError(f"init must be 'kmeans' or 'random', got {init!r}")
 

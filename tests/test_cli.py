@@ -98,6 +98,10 @@ def test_bench_json_has_every_case_and_baselines(capsys):
     assert any(c.startswith("handover, phase=bip: RMSE at 50%") for c in rows)
     update = rows["sequential update, 12 DOF x 15 bases (180 weights)"]
     assert update["unit"] == "us" and update["baseline"] > 0 and update["ratio"] > 0
+    handlers = [c for c in rows if c.startswith("  in handler ")]
+    assert handlers == [f"  in handler {n!r}" for n in
+                        ("validate", "phase", "condition", "strategy", "safety", "command")]
+    assert all(rows[c]["unit"] == "us" and rows[c]["value"] > 0 for c in handlers)
     assert any(c.startswith("batch conditioning") for c in rows)
     assert any(c.startswith("fit 200 demonstrations") for c in rows)
     assert "import mixip" in rows

@@ -254,10 +254,10 @@ X40 = np.random.default_rng(0).normal(size=(40, 90))
             {"n_components": 41},
             r"n_components must be <= the number of samples \(40\), got 41",
         ),
-        (X40, {"n_components": 0}, "n_components must be >= 1, got 0"),
-        (X40, {"n_components": 2.0}, "n_components must be an integer, got 2.0"),
+        (X40, {"n_components": 0}, "n_components must be an integer >= 1, got 0"),
+        (X40, {"n_components": 2.0}, "n_components must be an integer >= 1, got 2.0"),
         (X40, {"latent_dim": 90}, r"latent_dim must be < the dimension D \(90\), got 90"),
-        (X40, {"latent_dim": 0}, "latent_dim must be >= 1, got 0"),
+        (X40, {"latent_dim": 0}, "latent_dim must be an integer >= 1, got 0"),
         (
             np.zeros(3),
             {},
@@ -271,7 +271,7 @@ X40 = np.random.default_rng(0).normal(size=(40, 90))
             {"n_components": 3},
             r"n_components must be <= the number of distinct samples \(2\), got 3",
         ),
-        (X40, {"max_iter": 0}, "max_iter must be >= 1, got 0"),
+        (X40, {"max_iter": 0}, "max_iter must be an integer >= 1, got 0"),
         (X40, {"tol": -1.0}, "tol must be a finite number >= 0, got -1.0"),
         (X40, {"min_noise_variance": 0.0}, "min_noise_variance must be a finite number > 0"),
         (X40, {"init": "kmeans++"}, "init must be 'kmeans' or 'random', got 'kmeans\\+\\+'"),
@@ -287,5 +287,5 @@ def test_fit_mppca_errors(X, kwargs, message):
 def test_closed_form_errors():
     with pytest.raises(ValueError, match=r"latent_dim must be < the dimension D \(90\), got 90"):
         ppca_closed_form(X40, 90)
-    with pytest.raises(ValueError, match="latent_dim must be >= 1, got 0"):
+    with pytest.raises(ValueError, match="latent_dim must be an integer >= 1, got 0"):
         ppca_closed_form(X40, 0)

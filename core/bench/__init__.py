@@ -27,7 +27,7 @@ if TYPE_CHECKING:
     from ..pipeline import Session
 
 __all__ = ["BenchRow", "run_benchmarks", "format_table", "median_time", "median_step_time",
-           "dense_kalman_update"]
+           "handler_times", "dense_kalman_update"]
 
 
 @dataclass(frozen=True)
@@ -90,6 +90,34 @@ def median_step_time(session: Session, readings: np.ndarray, phases: np.ndarray,
     return median_time(one_step, repeats=repeats)
 
 
+def handler_times(session: Session, readings: np.ndarray, phases: np.ndarray, *,
+                  passes: int = 5) -> dict[str, float]:
+    """Median seconds per reading spent in each handler of ``session.pipeline``.
+
+    The readings (``(n, P)``, with their phases ``(n,)``) are replayed ``passes`` times from
+    a reset; each pass gives every handler's mean time per reading, and the median over
+    the passes is returned, by handler name in pipeline order.
+    """
+    from ..pipeline import StepContext
+
+    handlers = list(session.pipeline)
+    per_pass = np.zeros((passes, len(handlers)))
+    clock = time.perf_counter
+    for k in range(passes):
+        session.reset()
+        for reading, phase in zip(readings, phases, strict=True):
+            ctx = StepContext(session, reading, float(phase), None)
+            for j, handler in enumerate(handlers):
+                t0 = clock()
+                handler(ctx)
+                per_pass[k, j] += clock() - t0
+                if ctx.halted:
+                    break
+    session.reset()
+    medians = np.median(per_pass, axis=0) / len(readings)
+    return {name: float(t) for name, t in zip(session.pipeline.names, medians, strict=True)}
+
+
 def dense_kalman_update(mu: np.ndarray, cov: np.ndarray, h: np.ndarray, z: np.ndarray,
                         noise: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The Kalman update a competent engineer writes in plain numpy: the baseline.
@@ -131,13 +159,18 @@ def _update_rows(data, n_basis: int, repeats: int) -> list[BenchRow]:
     step = median_step_time(model.session(), traj[:, :6], np.linspace(0, 1, len(traj)),
                             repeats=repeats)
     n_w = 12 * n_basis
-    return [
+    rows = [
         BenchRow(f"sequential update, 12 DOF x {n_basis} bases ({n_w} weights)", ours * 1e6,
                  "us", dense * 1e6, "<= 50 us, >= 2x dense" if n_basis == 15 else ""),
         BenchRow(f"  as rate ({n_basis} bases)", 1.0 / ours, "Hz"),
         BenchRow(f"session.step (validate+condition+command), {n_basis} bases", step * 1e6,
                  "us", dense * 1e6, ">= 2x dense" if n_basis == 15 else ""),
     ]
+    if n_basis == 15:
+        times = handler_times(model.session(), traj[:, :6], np.linspace(0, 1, len(traj)),
+                              passes=repeats)
+        rows += [BenchRow(f"  in handler {name!r}", t * 1e6, "us") for name, t in times.items()]
+    return rows
 
 
 def _batch_rows(data, repeats: int) -> list[BenchRow]:
