@@ -130,6 +130,10 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--jobs", type=int, default=1, metavar="N",
                    help="with --plots: measure the sweep's points on N processes (-1: every "
                         "core; the times are then each worker's); default 1")
+    b.add_argument("--scene", default=None, metavar="NAME",
+                   help="with --plots: the reference's figures 6.1-6.8 from closed-loop "
+                        "episodes of the simulated scene NAME (e.g. handover-tools; needs "
+                        "mixip[sim]) instead of the synthetic K sweep")
     d = sub.add_parser("demo", help="the main job on the embedded synthetic handover",
                        formatter_class=fmt, description="Fit on 40 synthetic handovers, "
                        "predict 10 held-out ones, print the figures and plot one.")
@@ -480,6 +484,10 @@ def _bench(args: argparse.Namespace, out: Callable[[str], None]) -> int:
         groups = tuple(g.strip() for g in args.only.split(",") if g.strip())
     else:
         groups = () if args.plots else GROUPS
+    if args.scene is not None:
+        if not args.plots:
+            raise ValueError("--scene needs --plots DIR (the folder of the figures)")
+        return _scene_plots(args, out, progress)
     if args.plots:
         from .bench.plots import check_plots
 
@@ -502,15 +510,31 @@ def _bench(args: argparse.Namespace, out: Callable[[str], None]) -> int:
     return 0
 
 
+def _scene_runner(option: str, method: str) -> Any:
+    """The first plugin command offering ``method`` (mixip's own: ``sim``), for ``option``."""
+    runners = [c for c in _plugin_commands().values() if callable(getattr(c, method, None))]
+    if not runners:
+        raise RuntimeError(f"{option} needs a plugin that runs simulated scenes, e.g. "
+                           f"mixip's own: pip install 'mixip[sim]'")
+    return runners[0]
+
+
+def _scene_plots(args: argparse.Namespace, out: Callable[[str], None],
+                 progress: Callable[[str], None] | None) -> int:
+    sweeps, paths = _scene_runner("--scene", "scene_plots").scene_plots(
+        args.scene, args.plots, quick=args.quick, n_jobs=args.jobs, repeats=args.repeats,
+        say=progress or (lambda _m: None))
+    if args.json:
+        out(json.dumps([s.as_dict() for s in sweeps], indent=2))
+    else:
+        out("\n".join(f"wrote {p}" for p in paths))
+    return 0
+
+
 def _demo(args: argparse.Namespace, out: Callable[[str], None]) -> int:
     if args.scene is not None:      # a plugin command that runs scenes (mixip's own: sim)
-        runners = [c for c in _plugin_commands().values() if callable(getattr(c, "scene_demo",
-                                                                             None))]
-        if not runners:
-            raise RuntimeError("--scene needs a plugin that runs simulated scenes, e.g. "
-                               "mixip's own: pip install 'mixip[sim]'")
-        runners[0].scene_demo(args.scene, args.out, plot=not args.no_plot, seed=args.seed,
-                              say=out)
+        _scene_runner("--scene", "scene_demo").scene_demo(
+            args.scene, args.out, plot=not args.no_plot, seed=args.seed, say=out)
         return 0
     from .bench.demo import run_demo
 

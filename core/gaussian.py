@@ -492,6 +492,14 @@ class Regression:
             np.multiply(cov + cov.T, 0.5, out=covs[c])
         return means, covs
 
+    def predict_mean_at(self, phi: np.ndarray, posterior: BlockPosterior) -> np.ndarray:
+        """The means ``(K, Q)`` of :meth:`predict_at` alone (no covariance: ``O(K Q M N)``)."""
+        gain, offset, _ = self._point_form(phi.size)
+        means = np.empty(offset.shape[:2])
+        for c in range(gain.shape[0]):
+            means[c] = offset[c].dot(phi) + (phi @ gain[c]).dot(posterior.means[c])
+        return means
+
     def _point_form(self, n_b: int) -> tuple:
         """``A``, ``mu_c - A mu_o`` and ``S`` arranged for :meth:`predict_at` by DOF.
 

@@ -604,6 +604,21 @@ class Session:
         covs = m._calibrated(covs, max(phase - self.lookahead, 0.0))
         return m._combined(self.posterior.responsibilities, means, covs)
 
+    def command_mean_at(self, phase: float) -> np.ndarray:
+        """The mean ``(Q,)`` of :meth:`command_at` alone, without its covariance's cost.
+
+        (The mean of a moment-matched mixture, or the most probable component's under
+        ``prediction="hard"``; the calibration scales only the covariance.)
+        """
+        m = self.model
+        means = m._regression.predict_mean_at(self.basis_row(phase), self.posterior)
+        resp = self.posterior.responsibilities
+        if means.shape[0] == 1:
+            return means[0]
+        if m.prediction == "hard":
+            return means[int(resp.argmax())]
+        return resp @ means
+
     def basis_row(self, phase: float) -> np.ndarray:
         """The model's basis at one phase, shape ``(N,)``.
 

@@ -357,7 +357,10 @@ class Loop:
         if math.isfinite(velocity) and math.isfinite(reading_dt) and reading_dt > 0:
             ahead = velocity * (now + self.period - last_reading_at) / reading_dt
             phase = min(max(estimate.phase + ahead + session.lookahead, 0.0), 1.0)
-            command, cov = session.command_at(phase)
+            if self.recorder is None:         # the band is only logged: its cost only then
+                command = session.command_mean_at(phase)
+            else:
+                command, cov = session.command_at(phase)
         if not np.all(np.isfinite(command)):
             return
         for _, robot, part in self.robots:

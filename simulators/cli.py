@@ -90,6 +90,22 @@ class SimCommand:
 
         return run_scene_demo(scene, out_dir, plot=plot, seed=seed, say=say)
 
+    @staticmethod
+    def scene_plots(scene: str, out_dir: str, *, quick: bool, n_jobs: int | None,
+                    repeats: int, say: Callable[[str], None]) -> tuple[list, list]:
+        """``mixip bench --plots DIR --scene NAME``: figures 6.1-6.8 of the scene.
+
+        See :func:`mixip.simulators.experiments.write_scene_plots`.
+        """
+        try:
+            import pybullet  # noqa: F401
+        except ImportError as exc:
+            raise RuntimeError("--scene needs the simulators: pip install 'mixip[sim]'") from exc
+        from .experiments import write_scene_plots
+
+        return write_scene_plots(out_dir, scene, quick=quick, n_jobs=n_jobs, repeats=repeats,
+                                 say=say)
+
     def run(self, args: argparse.Namespace, out: Callable[[str], None]) -> int:
         """Run ``mixip sim record`` or ``mixip sim eval``; returns the exit status."""
         if args.sim_command == "record":

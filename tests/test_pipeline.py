@@ -257,3 +257,21 @@ def test_command_covariance_equals_the_prediction(prediction):
     np.testing.assert_allclose(out.command, pred.mean[0], rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(out.command_cov, pred.cov[0], rtol=1e-8, atol=1e-14)
     np.testing.assert_array_equal(out.command_cov, out.command_cov.T)
+
+
+@pytest.mark.parametrize("prediction", ["soft", "hard"])
+def test_command_mean_alone_equals_the_command(prediction):
+    """``command_mean_at`` (the loop's extrapolated command) is ``command_at``'s mean."""
+    data = mixip.datasets.synthetic_bucket_brigade(30, n_agents=4, dofs=3, rng=2)
+    model = mixip.InteractionPrimitives("agent0", n_basis=7, prediction=prediction).fit(
+        data.demonstrations(range(25)), labels=np.arange(25) % 2)
+    traj = data.trajectories[27]
+    ph = np.linspace(0, 1, len(traj))
+    session = model.session()
+    for i in range(20):
+        session.step(traj[i, :3], phase=ph[i])
+    assert session.responsibilities.min() > 1e-6            # both components matter
+    for phase in (0.0, ph[19], 0.5, 0.93, 1.0):
+        mean, _ = session.command_at(phase)
+        np.testing.assert_allclose(session.command_mean_at(phase), mean, rtol=1e-12,
+                                   atol=1e-14)

@@ -389,11 +389,12 @@ def _is_ours(path: Path) -> bool:
     return isinstance(content, dict) and content.get("written_by") == _MARK
 
 
-def prepare_plot_dir(out_dir: str | Path) -> Path:
+def prepare_plot_dir(out_dir: str | Path, names: Sequence[str] | None = None) -> Path:
     """Check (and create) the folder for :func:`write_plots`.
 
-    The folder is created if missing; its parent must exist. Files named like
-    :data:`FIGURES` or :data:`DATA_FILE` may be replaced only if an earlier run wrote them.
+    The folder is created if missing; its parent must exist. Files named like ``names``
+    (default: :data:`FIGURES` and :data:`DATA_FILE`) may be replaced only if an earlier run
+    wrote them.
 
     Returns
     -------
@@ -421,7 +422,7 @@ def prepare_plot_dir(out_dir: str | Path) -> Path:
         except OSError as exc:
             raise ValueError(f"--plots folder '{folder}' cannot be created: "
                              f"{exc.strerror}") from exc
-    for name in (*FIGURES.values(), DATA_FILE):
+    for name in names if names is not None else (*FIGURES.values(), DATA_FILE):
         path = folder / name
         if path.exists() and not (path.is_file() and _is_ours(path)):
             raise FileExistsError(f"'{path}' exists and was not written by {_MARK}; move it "
@@ -478,11 +479,11 @@ def plot_sweeps(sweeps: Sequence[KSweep], out_dir: str | Path) -> list[Path]:
     return paths
 
 
-def check_plots(out_dir: str | Path) -> Path:
+def check_plots(out_dir: str | Path, names: Sequence[str] | None = None) -> Path:
     """Check that the plots can be written before measuring anything.
 
-    The folder is checked (and created) by :func:`prepare_plot_dir`, and matplotlib must be
-    installed.
+    The folder is checked (and created) by :func:`prepare_plot_dir` for the files ``names``,
+    and matplotlib must be installed.
 
     Returns
     -------
@@ -494,7 +495,7 @@ def check_plots(out_dir: str | Path) -> Path:
     RuntimeError
         When matplotlib is missing; see :func:`prepare_plot_dir` for the folder's errors.
     """
-    folder = prepare_plot_dir(out_dir)
+    folder = prepare_plot_dir(out_dir, names)
     _pyplot()
     return folder
 
