@@ -42,7 +42,9 @@ class Basis(Protocol):
     ``basis(phases)`` returns the design matrix ``Phi`` of shape ``(n_phases, n_basis)``
     whose row ``t`` is ``phi_t`` of eq. 3.1; ``basis.derivative(phases)`` its derivative
     with respect to the phase, same shape. ``params()`` returns the JSON-serialisable
-    keyword arguments that rebuild the basis through its registered factory.
+    keyword arguments that rebuild the basis through its registered factory. A basis may
+    also offer ``basis.row(phase)``, the row at one phase (shape ``(n_basis,)``, equal to
+    ``basis([phase])[0]``); sessions use it for each reading when it is there.
     """
 
     n_basis: int

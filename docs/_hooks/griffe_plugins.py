@@ -16,7 +16,8 @@ MODULES = {
     "plugins": ("safety",),
     "sensors": ("skeleton", "skeleton_osc", "lsl", "ur_rtde", "ur_rtde_backend", "fake_ur",
                 "mcap_log", "replay", "kinematic"),
-    "simulators": ("recording", "evaluation", "ur_models"),
+    "simulators": ("scene", "handover", "high_five", "relay", "recording", "episodes",
+                   "evaluation", "experiments", "video", "ur_models"),
 }
 
 
