@@ -29,6 +29,18 @@ def parse_agents(text: str) -> list[Agent]:
     return agents
 
 
+def jobs_option(text: str) -> int:
+    """An ``argparse`` type for ``--jobs N``: a non-zero integer (``-1``: every core)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value == 0:
+        raise argparse.ArgumentTypeError(f"expected a non-zero integer (-1: every core), got "
+                                         f"{text!r}")
+    return value
+
+
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -127,7 +139,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="write figures of the mixtures vs the number of components K into "
                         "DIR (created if missing; only files it wrote are replaced) and print "
                         "their numbers")
-    b.add_argument("--jobs", type=int, default=1, metavar="N",
+    b.add_argument("--jobs", type=jobs_option, default=1, metavar="N",
                    help="with --plots: measure the sweep's points on N processes (-1: every "
                         "core; the times are then each worker's); default 1")
     b.add_argument("--scene", default=None, metavar="NAME",

@@ -17,6 +17,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from mixip.cli import jobs_option
+
 __all__ = ["SimCommand"]
 
 VIDEO_FRAME_S = 0.1
@@ -51,7 +53,7 @@ class SimCommand:
         rec.add_argument("-n", type=int, default=60, help="episodes to record")
         rec.add_argument("-o", "--out", required=True, help="folder to write into")
         rec.add_argument("--seed", type=int, default=0, help="seed of the recording")
-        rec.add_argument("--jobs", type=int, default=None, metavar="N",
+        rec.add_argument("--jobs", type=jobs_option, default=None, metavar="N",
                          help="episodes on N processes (-1: every core; default serial); "
                               "the recording is the same however it runs")
         rec.add_argument("--labels", action="store_true",
@@ -70,7 +72,7 @@ class SimCommand:
         ev.add_argument("--known-phase", action="store_true",
                         help="give the session the true phase (the loss due to phase "
                              "estimation is the difference)")
-        ev.add_argument("--jobs", type=int, default=None, metavar="N",
+        ev.add_argument("--jobs", type=jobs_option, default=None, metavar="N",
                         help="episodes on N processes (-1: every core; default serial)")
         ev.add_argument("--video", default=None, metavar="DIR",
                         help="write an animated GIF of every episode (10 frames per "

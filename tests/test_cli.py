@@ -321,3 +321,15 @@ def test_a_plugin_adds_a_subcommand(monkeypatch, capsys):
     with pytest.raises(SystemExit):
         main(["--help"])
     assert "say hello" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv", [["bench", "--plots", "figures", "--jobs", "0"],
+                                  ["bench", "--plots", "figures", "--jobs", "two"]])
+def test_jobs_is_checked_as_the_option_it_is(argv, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "argument --jobs: expected a non-zero integer (-1: every core), got" in err
+    assert not (tmp_path / "figures").exists()          # nothing ran

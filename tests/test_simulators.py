@@ -259,6 +259,11 @@ def test_mixip_sim_records_fits_and_evaluates(tmp_path, capsys, recording, model
     capsys.readouterr()
     assert main(["fit", str(tmp_path / "one" / "nope"), "-o", str(tmp_path / "x.npz")]) == 2
     assert "give --agents and --observed" in capsys.readouterr().err
+    for command in (["eval", "handover", str(tmp_path / "m.npz")],
+                    ["record", "handover", "-o", str(tmp_path / "two")]):
+        with pytest.raises(SystemExit):
+            main(["sim", *command, "--jobs", "0"])
+        assert "argument --jobs: expected a non-zero integer" in capsys.readouterr().err
 
 
 def test_mixip_run_drives_a_scene_by_configuration(tmp_path, model, capsys):
