@@ -20,7 +20,6 @@ the setting alone. The other two settings stay at their defaults while one varie
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
@@ -217,7 +216,7 @@ def sweep_scene(settings: SceneSweepSettings = FULL, *, n_jobs: int | None = Non
                 result = evaluate(settings.scene, model, episodes=settings.episodes,
                                   seed=settings.seed, known_phase=known, n_jobs=n_jobs)
                 cache[key] = (result["success_rate"], result["mean_handover_distance"],
-                              _step_time(model, *replay, known, repeats))
+                              _step_time(model, *replay, repeats))
                 say(f"  K={key[0]} N={key[1]} demos={key[2]}: success "
                     f"{cache[key][0]:.0%}, distance {cache[key][1] * 100:.2f} cm, step "
                     f"{cache[key][2] * 1e6:.0f} us")
@@ -247,24 +246,15 @@ def _replay(settings: SceneSweepSettings, demos: Any, seed: int
     return samples[:, demos.columns(demos.agents[0].name)], np.clip(phases, 0.0, 1.0)
 
 
-def _step_time(model: Any, readings: np.ndarray, phases: np.ndarray, known: bool,
-               repeats: int) -> float:
-    from mixip.bench import median_time
+def _step_time(model: Any, readings: np.ndarray, phases: np.ndarray, repeats: int) -> float:
+    """:func:`mixip.bench.median_step_time` of a new session on the replayed readings.
 
-    session = model.session()
-    state = {"i": 0}
+    The true phases go with every reading; estimators other than ``"known"`` ignore them.
+    """
+    from mixip.bench import median_step_time
 
-    def one_step() -> None:
-        i = state["i"] % len(readings)
-        if i == 0:
-            session.reset()
-        session.step(readings[i], phase=phases[i] if known else None)
-        state["i"] += 1
-
-    try:
-        return median_time(one_step, repeats=repeats)
-    finally:
-        session.close()
+    with model.session() as session:
+        return median_step_time(session, readings, phases, repeats=repeats)
 
 
 def plot_scene_sweeps(sweeps: Sequence[SceneSweep], out_dir: str | Path) -> list[Path]:
@@ -272,7 +262,7 @@ def plot_scene_sweeps(sweeps: Sequence[SceneSweep], out_dir: str | Path) -> list
 
     Returns the paths written, in figure order.
     """
-    from mixip.bench.plots import _MARK, _pyplot, prepare_plot_dir
+    from mixip.bench.plots import _pyplot, prepare_plot_dir, save_marked_figure
 
     folder = prepare_plot_dir(out_dir, names=FILES)
     plt = _pyplot()
@@ -297,7 +287,7 @@ def plot_scene_sweeps(sweeps: Sequence[SceneSweep], out_dir: str | Path) -> list
                      fontsize=8)
         fig.tight_layout()
         path = folder / f"mixip-fig{number}.png"       # one of FILES
-        fig.savefig(path, dpi=110, metadata={"Software": _MARK})
+        save_marked_figure(fig, path, 110)
         plt.close(fig)
         paths.append(path)
     return paths
@@ -334,14 +324,12 @@ def write_scene_plots(out_dir: str | Path, scene: str, *, quick: bool = False,
     paths : list of Path
         The figures, then the JSON file.
     """
-    from mixip.bench.plots import _MARK, check_plots
+    from mixip.bench.plots import check_plots, write_sweep_data
 
     folder = check_plots(out_dir, names=FILES)
     settings = replace(settings or (QUICK if quick else FULL), scene=scene)
     sweeps = sweep_scene(settings, n_jobs=n_jobs, repeats=repeats, say=say)
     paths = plot_scene_sweeps(sweeps, folder)
     data = folder / DATA_FILE
-    data.write_text(json.dumps({"written_by": _MARK, "settings": asdict(settings),
-                                "sweeps": [s.as_dict() for s in sweeps]}, indent=2) + "\n",
-                    encoding="utf-8")
+    write_sweep_data(data, settings, sweeps)
     return sweeps, [*paths, data]

@@ -37,6 +37,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -49,7 +50,7 @@ from . import median_time
 
 __all__ = ["SweepSettings", "KSweep", "FULL", "QUICK", "FIGURES", "DATA_FILE",
            "sweep_components", "plot_sweeps", "prepare_plot_dir", "check_plots", "write_plots",
-           "format_sweeps"]
+           "format_sweeps", "save_marked_figure", "write_sweep_data"]
 
 #: The files :func:`write_plots` writes, by figure: the thesis's figures 6.1, 6.4 and 6.7
 #: and all three side by side.
@@ -430,6 +431,24 @@ def prepare_plot_dir(out_dir: str | Path, names: Sequence[str] | None = None) ->
     return folder
 
 
+def save_marked_figure(fig: Any, path: Path, dpi: int) -> None:
+    """Save the matplotlib figure ``fig`` as a PNG marked as written by ``mixip bench --plots``.
+
+    Only so marked files are ever replaced (:func:`prepare_plot_dir`).
+    """
+    fig.savefig(path, dpi=dpi, metadata={"Software": _MARK})
+
+
+def write_sweep_data(path: Path, settings: Any, sweeps: Sequence[Any]) -> None:
+    """Write a sweep's ``settings`` (a dataclass) and ``sweeps`` (each ``as_dict()``) as JSON.
+
+    Marked as written by ``mixip bench --plots``, like :func:`save_marked_figure`'s figures.
+    """
+    path.write_text(json.dumps({"written_by": _MARK, "settings": asdict(settings),
+                                "sweeps": [s.as_dict() for s in sweeps]}, indent=2) + "\n",
+                    encoding="utf-8")
+
+
 def _pyplot():
     try:
         import matplotlib
@@ -473,7 +492,7 @@ def plot_sweeps(sweeps: Sequence[KSweep], out_dir: str | Path) -> list[Path]:
         grid, title = layouts[key]
         fig = plot_component_sweep(sweeps, grid, title=f"mixip: {title}")
         path = folder / name
-        fig.savefig(path, dpi=90, metadata={"Software": _MARK})
+        save_marked_figure(fig, path, 90)
         plt.close(fig)
         paths.append(path)
     return paths
@@ -532,7 +551,5 @@ def write_plots(out_dir: str | Path, *, quick: bool = False, repeats: int = 7,
                               n_jobs=n_jobs)
     paths = plot_sweeps(sweeps, folder)
     data = folder / DATA_FILE
-    data.write_text(json.dumps({"written_by": _MARK, "settings": asdict(settings),
-                                "sweeps": [s.as_dict() for s in sweeps]}, indent=2) + "\n",
-                    encoding="utf-8")
+    write_sweep_data(data, settings, sweeps)
     return sweeps, [*paths, data]
