@@ -661,6 +661,14 @@ class InteractionPrimitives:
             return means[best], covs[best]
         return mixture_moments(responsibilities, means, covs)
 
+    def _combined_mean(self, responsibilities: np.ndarray, means: np.ndarray) -> np.ndarray:
+        """The mean of :meth:`_combined` alone (the same component, or the mixture's mean)."""
+        if responsibilities.shape[0] == 1:
+            return means[0]
+        if self.prediction == "hard":
+            return means[int(responsibilities.argmax())]
+        return responsibilities @ means
+
     def with_phase(self, phase: Any, phase_params: dict | None = None
                    ) -> InteractionPrimitives:
         """The fitted model with another phase estimator, without refitting.

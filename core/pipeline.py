@@ -612,12 +612,7 @@ class Session:
         """
         m = self.model
         means = m._regression.predict_mean_at(self.basis_row(phase), self.posterior)
-        resp = self.posterior.responsibilities
-        if means.shape[0] == 1:
-            return means[0]
-        if m.prediction == "hard":
-            return means[int(resp.argmax())]
-        return resp @ means
+        return m._combined_mean(self.posterior.responsibilities, means)
 
     def basis_row(self, phase: float) -> np.ndarray:
         """The model's basis at one phase, shape ``(N,)``.
