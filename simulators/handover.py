@@ -37,6 +37,7 @@ from mixip.agents import Agent
 
 from .kinematics import ArmKinematics, JointPath, pose
 from .scene import Scene, _check_positive, _check_seconds, _check_timing, _matrix_quaternion
+from .task_space import TopDownTCP
 from .ur_models import get_model
 
 __all__ = ["Handover", "HandoverTools"]
@@ -62,6 +63,11 @@ DROP_HEIGHT = 0.5
 DROPPED = "the tool was dropped"
 """The reason of an episode whose tool fell (also the controlled arms' fault)."""
 _DOWN = np.array([0.0, 0.0, -1.0])
+SPACES = {"task": "the TCP's position and yaw, x y z yaw (m, rad)",
+          "joint": "the six joint angles (rad)"}
+"""What an arm's DOFs are, by the scenes' ``space``."""
+TCP_BOUND = np.array([3.0, 3.0, 3.0, 2.0 * math.pi])
+"""Bounds of a task-space action, ``-TCP_BOUND`` to ``TCP_BOUND`` (m and rad)."""
 
 
 def _down(u: np.ndarray) -> np.ndarray:
@@ -125,6 +131,12 @@ class Handover(Scene):
     ----------
     render_mode : {None, "rgb_array", "human"}
         See :class:`~mixip.simulators.scene.Scene`.
+    space : {"task", "joint"}
+        What each arm's DOFs are, in the recordings, the readings and the taker's commands:
+        ``"task"`` (default), its TCP's position and yaw ``(x, y, z, yaw)`` in the world
+        frame (:class:`~mixip.simulators.task_space.TopDownTCP`; a command is turned into
+        joint targets by inverse kinematics, pointing the TCP down); ``"joint"``, its six
+        joint angles.
     tools : int
         Number of tools and tasks (1 to 3); each episode hands one of them over, drawn
         uniformly.
@@ -157,7 +169,7 @@ class Handover(Scene):
     observed = "giver"
     faults = (DROPPED,)
 
-    def __init__(self, render_mode: str | None = None, *, tools: int = 1,
+    def __init__(self, render_mode: str | None = None, *, space: str = "task", tools: int = 1,
                  distance: float = 1.6, meeting_point: Any = (0.0, 0.0, 1.0),
                  radius: float = 0.25, speed: tuple[float, float] = (0.9, 1.1),
                  delay: tuple[float, float] = (0.1, 0.3), grasp_tolerance: float = 0.03,
@@ -165,6 +177,9 @@ class Handover(Scene):
                  time_step: float = 1.0 / 120.0, position_gain: float = 0.8) -> None:
         if isinstance(tools, bool) or tools not in (1, 2, 3):
             raise ValueError(f"tools must be 1, 2 or 3, got {tools!r}")
+        if not isinstance(space, str) or space not in SPACES:
+            raise ValueError("space must be " + " or ".join(
+                f"{name!r} ({what})" for name, what in SPACES.items()) + f", got {space!r}")
         self.speed, self.delay = _check_timing(speed, delay)
         _check_positive(distance=distance, radius=radius, grasp_tolerance=grasp_tolerance,
                         place_tolerance=place_tolerance)
@@ -177,12 +192,49 @@ class Handover(Scene):
         self.place_tolerance = float(place_tolerance)
         self.layout = _layout(self.distance, self.meeting_point, self.tools)
         self._velocity = np.array(get_model("ur10").velocity)
+        self.space = space
+        self._tcp: dict[str, TopDownTCP] = {}
+        if space == "task":
+            self.agents = (Agent("giver", TopDownTCP.dofs), Agent("taker", TopDownTCP.dofs))
+            # the home poses' yaws: the giver's TCP x axis along +x, the taker's along -x
+            self._tcp = {"giver": TopDownTCP(self.layout["giver"], 0.0),
+                         "taker": TopDownTCP(self.layout["taker"], math.pi)}
         super().__init__(render_mode, sensor_noise=sensor_noise, time_step=time_step,
                          position_gain=position_gain)
 
     # ------------------------------------------------------------------ layout
     def _arm_model(self, name: str) -> str:
         return "ur10"
+
+    def _n_joints(self, agent: Agent) -> int:
+        return 6
+
+    def _dof_bounds(self, agent: Agent) -> tuple[np.ndarray, np.ndarray]:
+        if self._tcp:
+            return -TCP_BOUND, TCP_BOUND.copy()
+        return super()._dof_bounds(agent)
+
+    def _dof_values(self, name: str, q: np.ndarray, *, keep: bool = False) -> np.ndarray:
+        return self._tcp[name].values(q, keep=keep) if self._tcp else q
+
+    def command(self, name: str, values: np.ndarray) -> None:
+        """Set the arm ``name``'s targets from its DOFs' values (shape ``(4,)`` or ``(6,)``).
+
+        In task space the joint targets put the TCP at ``(x, y, z, yaw)``, pointing down
+        (:meth:`TopDownTCP.joints <mixip.simulators.task_space.TopDownTCP.joints>`,
+        continued from the arm's current targets).
+        """
+        if self._tcp:
+            values = self._tcp[name].joints(values, self.arms[name].target)
+        self.set_target(name, values)
+
+    def dof_state(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """The arm's joints and their rates, or in task space its TCP's values and rates."""
+        q, qd = self.joints(name)
+        if not self._tcp:
+            return q, qd
+        tcp = self._tcp[name]
+        return tcp.values(q), tcp.velocities(q, qd)
 
     def _extra_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return np.array([-3.0, -3.0, -1.0, 0.0, 0.0]), np.array([3.0, 3.0, 3.0, 1.0, 1.0])
@@ -259,8 +311,12 @@ class Handover(Scene):
         }
 
     def expert_action(self) -> np.ndarray:
-        """The taker's scripted joint targets one sample period ahead, shape ``(6,)``."""
-        return self.episode["taker_path"](self.clock() + 1.0 / self.sample_rate_hz)
+        """The taker's scripted targets one sample period ahead, shape ``(4,)`` or ``(6,)``.
+
+        Its joint path's, or in task space that path's TCP position and yaw.
+        """
+        q = self.episode["taker_path"](self.clock() + 1.0 / self.sample_rate_hz)
+        return self._dof_values("taker", q)
 
     # ------------------------------------------------------------------ world
     def _box(self, half_extents: Any, position: Any, colour: Any, mass: float = 0.0,
@@ -276,6 +332,8 @@ class Handover(Scene):
 
     def _build(self) -> None:
         p, client, layout = self._p, self.client, self.layout
+        for tcp in self._tcp.values():
+            tcp.reset()
         floor = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=client)
         world = [p.createMultiBody(0.0, floor, physicsClientId=client)]
         grey, wood = (0.5, 0.5, 0.52, 1.0), (0.62, 0.48, 0.33, 1.0)

@@ -92,6 +92,14 @@ class ArmKinematics:
         """World pose of the TCP at joint positions ``q`` (shape ``(6,)``), shape ``(4, 4)``."""
         return self.frames(np.asarray(q, dtype=float))[-1]
 
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """Geometric Jacobian of the TCP at joints ``q`` (shape ``(6,)``), shape ``(6, 6)``.
+
+        Rows: the TCP's linear velocity, then its angular velocity (world frame), per unit
+        joint rate.
+        """
+        return self._jacobian(self.frames(np.asarray(q, dtype=float)))
+
     def _jacobian(self, frames: list[np.ndarray]) -> np.ndarray:
         end = frames[-1][:3, 3]
         jac = np.empty((6, 6))
@@ -101,8 +109,25 @@ class ArmKinematics:
             jac[3:, i] = axis
         return jac
 
-    def _solve(self, target: np.ndarray, q: np.ndarray, iterations: int, damping: float,
-               tolerance: float) -> tuple[np.ndarray, float]:
+    def solve(self, target: np.ndarray, q: np.ndarray, *, iterations: int, damping: float,
+              tolerance: float) -> tuple[np.ndarray, float]:
+        """Damped least squares towards the TCP pose ``target`` from joints ``q``.
+
+        Each step is ``J^T (J J^T + damping I)^-1 r`` for the pose residual ``r`` (position,
+        then rotation vector), scaled to at most 0.3 rad and clipped to the joint limits;
+        it stops once ``|r| < tolerance`` or after ``iterations`` steps.
+
+        Parameters
+        ----------
+        target : ndarray, shape (4, 4)
+        q : ndarray, shape (6,)
+
+        Returns
+        -------
+        q : ndarray, shape (6,)
+        error : float
+            ``|r|`` at the last pose evaluated (metres plus radians).
+        """
         error = math.inf
         for _ in range(iterations):
             frames = self.frames(q)
@@ -153,8 +178,8 @@ class ArmKinematics:
         for s in np.linspace(0.0, 1.0, n + 1)[1:]:
             waypoint = pose((1 - s) * start[:3, 3] + s * target[:3, 3],
                             _rotate(start[:3, :3], s * turn))
-            q, _ = self._solve(waypoint, q, 30, 1e-4, 1e-9)
-        q, error = self._solve(target, q, 100, 1e-6, 1e-12)
+            q, _ = self.solve(waypoint, q, iterations=30, damping=1e-4, tolerance=1e-9)
+        q, error = self.solve(target, q, iterations=100, damping=1e-6, tolerance=1e-12)
         if error > tolerance:
             raise RuntimeError(f"inverse kinematics missed the target by {error:.2e} "
                                f"(tolerance {tolerance:g}): out of reach from the seed")

@@ -12,10 +12,11 @@ so the runtime loop runs as fast as the CPU allows::
     loop.run()
 
 Each physics step the observed agent follows its scripted expert; the controlled agents
-hold the last joint-position targets given through :meth:`Scene.step` or their
-:class:`SceneRobot`. Every ``1 / sample_rate_hz`` seconds the joints of all agents are
-sampled (with the scene's sensor noise): the observed columns feed :class:`SceneSensor`,
-all of them a recording (:meth:`Scene.samples`).
+hold the last targets given through :meth:`Scene.step` or their :class:`SceneRobot`.
+Every ``1 / sample_rate_hz`` seconds the joints of all agents are sampled (with the
+scene's sensor noise) and mapped to the agents' DOFs (the joints themselves, or a TCP
+pose: :meth:`Scene._dof_values`): the observed columns feed :class:`SceneSensor`, all of
+them a recording (:meth:`Scene.samples`).
 
 A scene subclass builds its world in :meth:`Scene._build`, draws an episode in
 :meth:`Scene._draw` (into :attr:`Scene.episode`, with its ``duration``), drives its script
@@ -166,10 +167,12 @@ class Scene(gymnasium.Env):
         self._waits: list[float] = []         # that, at every physics step
         self._frame_every: float | None = None
         self._frames: list[tuple[float, np.ndarray]] = []
-        n_joints = sum(a.dofs for a in self.agents)
+        n_joints = sum(self._n_joints(a) for a in self.agents)
         controlled = [a for a in self.agents if a.name != self.observed]
-        low = np.concatenate([self._joint_bounds(a)[0] for a in controlled])
-        self.action_space = gymnasium.spaces.Box(low, -low, dtype=np.float64)
+        bounds = [self._dof_bounds(a) for a in controlled]
+        self.action_space = gymnasium.spaces.Box(np.concatenate([b[0] for b in bounds]),
+                                                 np.concatenate([b[1] for b in bounds]),
+                                                 dtype=np.float64)
         extra_low, extra_high = self._extra_bounds()
         joint_low = np.full(n_joints, -2 * math.pi)
         self.observation_space = gymnasium.spaces.Box(
@@ -180,6 +183,34 @@ class Scene(gymnasium.Env):
     def _joint_bounds(self, agent: Agent) -> tuple[np.ndarray, np.ndarray]:
         model = get_model(self._arm_model(agent.name))
         return np.array(model.lower), np.array(model.upper)
+
+    def _dof_bounds(self, agent: Agent) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of a controlled agent's DOFs, the action's (default: ``-|lower|, |lower|``).
+
+        A symmetric box around the joint limits' (``check_env`` samples actions from it).
+        """
+        low = self._joint_bounds(agent)[0]
+        return low, -low
+
+    def _n_joints(self, agent: Agent) -> int:
+        """Number of joints of the agent's arm (default: its DOFs, which are its joints)."""
+        return agent.dofs
+
+    def _dof_values(self, name: str, q: np.ndarray, *, keep: bool = False) -> np.ndarray:
+        """The agent ``name``'s DOFs at its joints ``q`` (default: the joints themselves).
+
+        ``keep``: ``q`` is a sample of the recording (a DOF map with a state, such as an
+        unwrapped angle, keeps it).
+        """
+        return q
+
+    def command(self, name: str, values: np.ndarray) -> None:
+        """Set the agent ``name``'s targets from values of its DOFs (default: its joints)."""
+        self.set_target(name, values)
+
+    def dof_state(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """Values and rates of the agent ``name``'s DOFs now (default: :meth:`joints`)."""
+        return self.joints(name)
 
     def _arm_model(self, name: str) -> str:
         """The UR model the agent ``name`` is (``"ur10"``)."""
@@ -354,14 +385,19 @@ class Scene(gymnasium.Env):
         return list(self._frames)
 
     def _sample(self, t: float) -> None:
-        q = np.concatenate([self.joints(a.name)[0] for a in self.agents])
+        parts = [self.joints(a.name)[0] for a in self.agents]
+        q = np.concatenate(parts)
         if self.sensor_noise > 0:
             q = q + self._noise.normal(0.0, self.sensor_noise, q.size)
-        self._samples.append((t, q))
+        start, values = 0, []
+        for agent, part in zip(self.agents, parts, strict=True):
+            values.append(self._dof_values(agent.name, q[start:start + part.size], keep=True))
+            start += part.size
+        self._samples.append((t, np.concatenate(values)))
         self._next_sample += 1
 
     def samples(self) -> tuple[np.ndarray, np.ndarray]:
-        """Times and joint samples of all agents so far, shapes ``(n,)`` and ``(n, D)``."""
+        """Times and samples of all agents' DOFs so far, shapes ``(n,)`` and ``(n, D)``."""
         times = np.array([t for t, _ in self._samples])
         return times, np.array([q for _, q in self._samples])
 
@@ -413,12 +449,12 @@ class Scene(gymnasium.Env):
         return self._observation(), self.info()
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        """Hold the controlled agents' joint targets ``action`` for one sample period.
+        """Hold the controlled agents' targets ``action`` for one sample period.
 
         Parameters
         ----------
         action : ndarray, shape (Q,)
-            Joint-position targets of the controlled agents, in agent order.
+            Targets of the controlled agents' DOFs, in agent order (:meth:`command`).
 
         Returns
         -------
@@ -433,7 +469,7 @@ class Scene(gymnasium.Env):
         start = 0
         for agent in self.agents:
             if agent.name != self.observed:
-                self.set_target(agent.name, action[start:start + agent.dofs])
+                self.command(agent.name, action[start:start + agent.dofs])
                 start += agent.dofs
         was_done = self.outcome.done
         self.sleep(1.0 / self.sample_rate_hz)
@@ -573,19 +609,23 @@ class SceneRobot:
         self.commands = 0
 
     def state(self) -> RobotState:
-        """Joint positions and velocities now, shapes ``(6,)``."""
-        q, qd = self.scene.joints(self.name)
+        """The values and rates of the agent's DOFs now (its joints', or its TCP's)."""
+        q, qd = self.scene.dof_state(self.name)
         return RobotState(self.scene.clock(), q, qd, self.scene.fault(self.name))
 
     def command(self, q: np.ndarray, dt: float) -> None:
-        """Set the joint targets ``q`` (shape ``(n_joints,)``), to be reached in ``dt`` s."""
+        """Set the targets of the agent's DOFs, ``q`` (shape ``(n_joints,)``), due in ``dt`` s.
+
+        Through :meth:`Scene.command`: joint targets, or a TCP pose the scene's inverse
+        kinematics turns into joint targets.
+        """
         target = np.asarray(q, dtype=float)
         if target.shape != (self.n_joints,) or not np.all(np.isfinite(target)):
-            raise ValueError(f"command must be {self.n_joints} finite joint positions, got "
-                             f"shape {target.shape}")
+            raise ValueError(f"command must be {self.n_joints} finite values of the agent's "
+                             f"DOFs, got shape {target.shape}")
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-        self.scene.set_target(self.name, target)
+        self.scene.command(self.name, target)
         self.commands += 1
 
     def stop(self) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 import textwrap
@@ -84,9 +85,10 @@ def test_recorded_demonstration_is_reproducible():
         scene.close()
 
 
+@pytest.mark.parametrize("space", ["task", "joint"])
 @pytest.mark.parametrize("name", HANDOVERS)
-def test_expert_succeeds_and_holding_still_fails(name):
-    scene = sim.make(name)
+def test_expert_succeeds_and_holding_still_fails(name, space):
+    scene = sim.make(name, space=space)
     try:
         scene.reset(seed=5)
         while not scene.finished:
@@ -94,7 +96,9 @@ def test_expert_succeeds_and_holding_still_fails(name):
         assert scene.outcome.success, scene.outcome.reason
         assert 0 <= scene.info()["handover_distance"] <= scene.grasp_tolerance
         obs, _ = scene.reset(seed=5)
-        still = obs[6:12].copy()
+        still = scene.dof_state("taker")[0]
+        if space == "joint":
+            assert np.array_equal(still, obs[6:12])
         terminated = truncated = False
         while not (terminated or truncated):
             _, reward, terminated, truncated, info = scene.step(still)
@@ -103,6 +107,42 @@ def test_expert_succeeds_and_holding_still_fails(name):
         assert scene.fault("taker") == "the tool was dropped"
     finally:
         scene.close()
+
+
+def test_handover_arms_are_tcp_poses_or_joints():
+    with pytest.raises(ValueError, match=r"space must be 'task' \(the TCP's position and yaw, "
+                       r"x y z yaw \(m, rad\)\) or 'joint' \(the six joint angles \(rad\)\), "
+                       r"got 'cartesian'"):
+        sim.make("handover", space="cartesian")
+    task, joint = sim.make("handover", sensor_noise=0.0), sim.make(
+        "handover", space="joint", sensor_noise=0.0)
+    try:
+        assert [(a.name, a.dofs) for a in task.agents] == [("giver", 4), ("taker", 4)]
+        assert [(a.name, a.dofs) for a in joint.agents] == [("giver", 6), ("taker", 6)]
+        assert task.action_space.shape == (4,) and joint.action_space.shape == (6,)
+        for scene in (task, joint):
+            scene.reset(seed=3)
+            for _ in range(150):
+                scene.step(scene.expert_action())
+        # the giver runs the same script in both: its task-space samples are the position
+        # and yaw of the TCP at its joint samples
+        _, tcp = task.samples()
+        _, q = joint.samples()
+        giver = task.layout["giver"]
+        for row, joints in zip(tcp, q, strict=True):
+            frame = giver.tcp(joints[:6])
+            assert np.allclose(row[:3], frame[:3, 3], atol=1e-12)
+            turn = row[3] - math.atan2(frame[1, 0], frame[0, 0])
+            assert math.remainder(turn, 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
+        # the taker's robot reports its TCP's values, and the expert's task-space command
+        # puts the TCP where the joint expert's would be
+        state = task.robots()["taker"].state()
+        assert state.q.shape == (4,) and state.qd.shape == (4,)
+        assert np.allclose(state.q[:3], task.tcp("taker"), atol=1e-6)
+        assert np.allclose(state.q[:3], joint.tcp("taker"), atol=1e-3)
+    finally:
+        task.close()
+        joint.close()
 
 
 def test_handover_tools_has_three_tasks():
@@ -127,9 +167,9 @@ def test_recording_writes_and_loads(recording, tmp_path):
     assert [a.name for a in recording.agents] == ["giver", "taker"]
     assert recording.labels is None and set(recording.tasks) == {0}
     meta = json.loads(sim.write_recording(recording, tmp_path).read_text())
-    assert meta["agents"] == [{"name": "giver", "dofs": 6}, {"name": "taker", "dofs": 6}]
+    assert meta["agents"] == [{"name": "giver", "dofs": 4}, {"name": "taker", "dofs": 4}]
     assert (meta["rate_hz"], meta["scene"], meta["seed"]) == (50.0, "handover", 0)
-    agents = [mixip.Agent("giver", 6), mixip.Agent("taker", 6)]
+    agents = [mixip.Agent("giver", 4), mixip.Agent("taker", 4)]
     loaded = mixip.load_demonstrations(tmp_path, agents)
     for a, b in zip(loaded, recording, strict=True):
         assert np.array_equal(a, b)
@@ -140,7 +180,7 @@ def test_recording_writes_and_loads(recording, tmp_path):
 def test_record_reports_progress():
     calls = []
     demos = sim.record("handover", n=1, seed=1, progress=lambda done, n: calls.append((done, n)))
-    assert calls == [(1, 1)] and demos[0].shape[1] == 12
+    assert calls == [(1, 1)] and demos[0].shape[1] == 8
 
 
 def test_closed_loop_known_phase(model):
@@ -243,7 +283,7 @@ def test_mixip_sim_records_fits_and_evaluates(tmp_path, capsys, recording, model
     # mixip fit reads the agents and the observed one from recording.json
     assert main(["fit", str(folder), "-o", str(tmp_path / "m.npz"), "--n-basis", "20"],
                 out=lines.append) == 0
-    assert "giver (6) + taker (6)" in lines[0]
+    assert "giver (4) + taker (4)" in lines[0]
     lines.clear()
     assert main(["sim", "eval", "handover", str(tmp_path / "m.npz"), "-n", "1", "--seed",
                  "0", "--known-phase", "--json"], out=lines.append) == 0
@@ -352,7 +392,7 @@ def test_the_giver_waits_for_the_grasp_then_lets_go(hold_s):
     scene = sim.make("handover", hold_s=hold_s)
     try:
         scene.reset(seed=8)
-        home = scene.layout["taker_home"]
+        home = scene.dof_state("taker")[0]
         release = scene.episode["release_at"]
         phases = []
         while not scene.finished:                        # the taker never comes

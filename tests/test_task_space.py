@@ -1,0 +1,76 @@
+"""An arm's TCP position and yaw as its DOFs (mixip.simulators.task_space)."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mixip.simulators.kinematics import ArmKinematics, pose
+from mixip.simulators.task_space import TopDownTCP, top_down
+
+ARM = ArmKinematics("ur10", pose([0.8, 0.0, 0.75]), 0.06)
+#: the handover taker's configuration at its nominal handover pose (TCP down, yaw pi)
+NOMINAL = ARM.inverse(top_down(np.array([0.32, 0.0, 0.98]), math.pi),
+                      np.array([math.pi, -math.pi / 2, math.pi / 2, -math.pi / 2,
+                                -math.pi / 2, -math.pi / 2]))
+
+
+def test_top_down_is_a_rotation_pointing_down_with_its_x_axis_at_the_yaw():
+    frame = top_down(np.array([0.1, 0.2, 0.3]), 0.7)
+    rotation = frame[:3, :3]
+    assert np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-15)
+    assert np.linalg.det(rotation) == pytest.approx(1.0, abs=1e-15)
+    assert np.array_equal(rotation[:, 2], [0.0, 0.0, -1.0])
+    assert np.allclose(rotation[:, 0], [math.cos(0.7), math.sin(0.7), 0.0], atol=1e-16)
+    assert np.array_equal(frame[:3, 3], [0.1, 0.2, 0.3])
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.floats(-0.06, 0.06), st.floats(-0.06, 0.06), st.floats(-0.06, 0.06),
+       st.floats(-0.3, 0.3))
+def test_commanded_values_are_reached_and_read_back(dx, dy, dz, dyaw):
+    # a command a few centimetres from the current pose: the joints put the TCP there
+    tcp = TopDownTCP(ARM, math.pi)
+    here = tcp.values(NOMINAL)
+    target = here + [dx, dy, dz, dyaw]
+    q = tcp.joints(target, NOMINAL)
+    assert np.allclose(tcp.values(q), target, atol=1e-9)
+    frame = ARM.tcp(q)
+    assert np.allclose(frame[:3, 2], [0.0, 0.0, -1.0], atol=1e-9)
+
+
+def test_yaw_is_unwrapped_along_a_movement():
+    # the TCP turns about the vertical through more than pi: the yaw read with keep=True
+    # follows it continuously, past the atan2 cut at +-pi
+    tcp = TopDownTCP(ARM, math.pi)
+    q = NOMINAL.copy()
+    yaws = []
+    for _ in range(40):
+        q = q.copy()
+        q[5] += 0.1                       # the last wrist joint turns the TCP about z
+        yaws.append(tcp.values(q, keep=True)[3])
+    assert np.allclose(np.diff(yaws), -0.1, atol=1e-9)    # z points down: yaw turns back
+    assert yaws[-1] < 0.0 < math.pi < yaws[0] + 0.2
+    # without keep, the state stays; reset goes back to the home yaw
+    before = tcp.last_yaw
+    tcp.values(NOMINAL)
+    assert tcp.last_yaw == before
+    tcp.reset()
+    assert tcp.last_yaw == math.pi
+
+
+def test_velocities_are_the_rates_of_the_values():
+    tcp = TopDownTCP(ARM, math.pi)
+    qd = np.array([0.3, -0.2, 0.1, 0.4, -0.5, 0.2])
+    h = 1e-6
+    numeric = (tcp.values(NOMINAL + h * qd) - tcp.values(NOMINAL - h * qd)) / (2 * h)
+    assert np.allclose(tcp.velocities(NOMINAL, qd), numeric, atol=1e-6)
+
+
+def test_an_out_of_reach_command_moves_the_arm_within_its_limits_and_raises_nothing():
+    tcp = TopDownTCP(ARM, math.pi)
+    q = tcp.joints(np.array([5.0, 5.0, 5.0, 0.0]), NOMINAL)
+    assert np.all(np.isfinite(q)) and not np.array_equal(q, NOMINAL)
+    assert np.all(q >= ARM.lower) and np.all(q <= ARM.upper)
