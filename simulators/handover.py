@@ -233,8 +233,7 @@ class Handover(Scene):
         q, qd = self.joints(name)
         if not self._tcp:
             return q, qd
-        tcp = self._tcp[name]
-        return tcp.values(q), tcp.velocities(q, qd)
+        return self._tcp[name].state(q, qd)
 
     def _extra_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return np.array([-3.0, -3.0, -1.0, 0.0, 0.0]), np.array([3.0, 3.0, 3.0, 1.0, 1.0])

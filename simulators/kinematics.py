@@ -70,6 +70,9 @@ class ArmKinematics:
         m = self.model
         self._rows = [(m.a[i], m.d[i], math.cos(m.alpha[i]), math.sin(m.alpha[i]),
                        m.theta[i]) for i in range(6)]
+        self._base_columns = [self.base[:3, j].tolist() for j in range(4)]
+        self._base_inverse = np.linalg.inv(self.base)
+        self._limits = list(zip(self.model.lower, self.model.upper, strict=True))
 
     def frames(self, q: np.ndarray) -> list[np.ndarray]:
         """World poses of DH frames 0 .. 6 and of the TCP (8 arrays of shape ``(4, 4)``)."""
@@ -88,26 +91,71 @@ class ArmKinematics:
         out.append(tcp)
         return out
 
+    def _chain(self, q: np.ndarray) -> tuple[list[list[float]], list[tuple[list[float],
+                                                                       list[float]]]]:
+        """The TCP's frame and every joint's axis and origin, in Python floats.
+
+        The product of :meth:`frames`, one DH step at a time on the rotation's columns
+        ``x, y, z`` and the origin ``p``: with ``u = cos t x + sin t y`` and
+        ``v = -sin t x + cos t y``, the step gives ``x' = u``,
+        ``y' = cos(alpha) v + sin(alpha) z``, ``z' = -sin(alpha) v + cos(alpha) z`` and
+        ``p' = p + a u + d z``. Forty float operations a joint instead of a 4 x 4 product
+        (the scenes read the TCP every sample).
+
+        Returns
+        -------
+        frame : list of 4 lists of 3 floats
+            The TCP's x, y and z axes and its position (world frame).
+        joints : list of 6 (axis, origin)
+            Joint ``i`` turns about ``axis`` (frame ``i``'s z) through ``origin``.
+        """
+        x, y, z, p = self._base_columns
+        joints = []
+        angles = q.tolist() if isinstance(q, np.ndarray) else q    # floats: 3x faster
+        for (a, d, ca, sa, theta), qi in zip(self._rows, angles, strict=True):
+            joints.append((z, p))
+            ct, st = math.cos(theta + qi), math.sin(theta + qi)
+            u = [ct * x[0] + st * y[0], ct * x[1] + st * y[1], ct * x[2] + st * y[2]]
+            v = [ct * y[0] - st * x[0], ct * y[1] - st * x[1], ct * y[2] - st * x[2]]
+            p = [p[0] + a * u[0] + d * z[0], p[1] + a * u[1] + d * z[1],
+                 p[2] + a * u[2] + d * z[2]]
+            x, y, z = u, [ca * v[0] + sa * z[0], ca * v[1] + sa * z[1], ca * v[2] + sa * z[2]], [
+                ca * z[0] - sa * v[0], ca * z[1] - sa * v[1], ca * z[2] - sa * v[2]]
+        offset = self.tcp_offset
+        tcp = [p[0] + offset * z[0], p[1] + offset * z[1], p[2] + offset * z[2]]
+        return [x, y, z, tcp], joints
+
     def tcp(self, q: np.ndarray) -> np.ndarray:
         """World pose of the TCP at joint positions ``q`` (shape ``(6,)``), shape ``(4, 4)``."""
-        return self.frames(np.asarray(q, dtype=float))[-1]
+        (x, y, z, p), _ = self._chain(q)
+        return np.array([[x[0], y[0], z[0], p[0]], [x[1], y[1], z[1], p[1]],
+                         [x[2], y[2], z[2], p[2]], [0.0, 0.0, 0.0, 1.0]])
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """Geometric Jacobian of the TCP at joints ``q`` (shape ``(6,)``), shape ``(6, 6)``.
 
         Rows: the TCP's linear velocity, then its angular velocity (world frame), per unit
-        joint rate.
+        joint rate: column ``i`` is ``(z_i x (p - o_i), z_i)`` for joint ``i``'s axis
+        ``z_i`` through ``o_i`` and the TCP at ``p``.
         """
-        return self._jacobian(self.frames(np.asarray(q, dtype=float)))
+        return self.tcp_jacobian(q)[1]
 
-    def _jacobian(self, frames: list[np.ndarray]) -> np.ndarray:
-        end = frames[-1][:3, 3]
-        jac = np.empty((6, 6))
-        for i in range(6):
-            axis, origin = frames[i][:3, 2], frames[i][:3, 3]
-            jac[:3, i] = np.cross(axis, end - origin)
-            jac[3:, i] = axis
-        return jac
+    def tcp_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`tcp` and :meth:`jacobian` at ``q`` from one pass down the chain.
+
+        Returns
+        -------
+        tcp : ndarray, shape (4, 4)
+        jacobian : ndarray, shape (6, 6)
+        """
+        (x, y, z, p), joints = self._chain(q)
+        columns = []
+        for (ax, ay, az), (ox, oy, oz) in joints:
+            lx, ly, lz = p[0] - ox, p[1] - oy, p[2] - oz
+            columns.append((ay * lz - az * ly, az * lx - ax * lz, ax * ly - ay * lx, ax, ay, az))
+        tcp = np.array([[x[0], y[0], z[0], p[0]], [x[1], y[1], z[1], p[1]],
+                        [x[2], y[2], z[2], p[2]], [0.0, 0.0, 0.0, 1.0]])
+        return tcp, np.array(columns).T
 
     def solve(self, target: np.ndarray, q: np.ndarray, *, iterations: int, damping: float,
               tolerance: float) -> tuple[np.ndarray, float]:
@@ -130,17 +178,98 @@ class ArmKinematics:
         """
         error = math.inf
         for _ in range(iterations):
-            frames = self.frames(q)
-            residual = np.concatenate([target[:3, 3] - frames[-1][:3, 3],
-                                       rotation_error(target[:3, :3], frames[-1][:3, :3])])
+            tcp, jac = self.tcp_jacobian(q)
+            residual = np.concatenate([target[:3, 3] - tcp[:3, 3],
+                                       rotation_error(target[:3, :3], tcp[:3, :3])])
             error = float(np.linalg.norm(residual))
             if error < tolerance:
                 break
-            jac = self._jacobian(frames)
             step = jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(6), residual)
             scale = max(1.0, float(np.max(np.abs(step))) / 0.3)   # at most 0.3 rad a step
             q = np.clip(q + step / scale, self.lower, self.upper)
         return q, error
+
+    def closed_form(self, target: np.ndarray, seed: np.ndarray) -> np.ndarray | None:
+        """The closed-form inverse kinematics solution on the seed's branches, or ``None``.
+
+        The UR's geometry (DH ``a1 = a4 = a5 = a6 = 0``, alphas ``pi/2, 0, 0, pi/2, -pi/2,
+        0``) has up to eight solutions: two shoulder angles ``q1``, two wrist angles ``q5``
+        for each, two elbow angles ``q3`` for each of those (Hawkins, *Analytic inverse
+        kinematics for the Universal Robots UR-5/UR-10 arms*, 2013). Each angle is taken
+        within pi of the seed's, then within the joint limits; the branches are tried
+        nearest the seed first (``q1``, then ``q5``, then ``q3``), and the first solution
+        within the limits is returned: the seed's own branch, away from the singularities
+        where two branches meet.
+
+        Parameters
+        ----------
+        target : ndarray, shape (4, 4)
+            World pose of the TCP.
+        seed : ndarray, shape (6,)
+
+        Returns
+        -------
+        ndarray, shape (6,), or None
+            ``None`` when the pose is out of reach (or only reachable through a wrist
+            singularity, ``sin(q5) = 0``) or no solution lies within the joint limits.
+        """
+        m = self.model
+        d1, a2, a3, d4, d5, d6 = m.d[0], m.a[1], m.a[2], m.d[3], m.d[4], m.d[5]
+        # the flange's pose in the base frame: base^-1 target, less the TCP offset
+        t = self._base_inverse @ np.asarray(target, dtype=float)
+        t[:3, 3] -= self.tcp_offset * t[:3, 2]
+        (nx, ox, ax, px), (ny, oy, ay, py), (nz, oz, az, pz), _ = t.tolist()
+        b, a = d6 * ax - px, d6 * ay - py
+        reach = math.hypot(a, b)
+        if reach <= abs(d4):
+            return None
+        shoulder, heading = math.acos(d4 / reach), math.atan2(-b, a)
+        seed1, seed2, seed3, seed4, seed5, seed6 = np.asarray(seed, dtype=float).tolist()
+
+        def near(angle: float, to: float) -> float:
+            return to + math.remainder(angle - to, 2.0 * math.pi)
+
+        for q1 in sorted((near(heading + shoulder, seed1), near(heading - shoulder, seed1)),
+                         key=lambda v: abs(v - seed1)):
+            c1, s1 = math.cos(q1), math.sin(q1)
+            wrist = (px * s1 - py * c1 - d4) / d6
+            if abs(wrist) > 1.0 + 1e-12:
+                continue
+            wrist = math.acos(min(max(wrist, -1.0), 1.0))    # a rounding past a stretched wrist
+            for q5 in sorted((near(wrist, seed5), near(-wrist, seed5)),
+                             key=lambda v: abs(v - seed5)):
+                s5, c5 = math.sin(q5), math.cos(q5)
+                if abs(s5) < 1e-10:
+                    continue
+                q6 = near(math.atan2((-ox * s1 + oy * c1) / s5, (nx * s1 - ny * c1) / s5), seed6)
+                c6, s6 = math.cos(q6), math.sin(q6)
+                x04x = -s5 * (ax * c1 + ay * s1) - c5 * (s6 * (ox * c1 + oy * s1)
+                                                        - c6 * (nx * c1 + ny * s1))
+                x04y = c5 * (nz * c6 - oz * s6) - az * s5
+                p13x = (d5 * (s6 * (nx * c1 + ny * s1) + c6 * (ox * c1 + oy * s1))
+                        - d6 * (ax * c1 + ay * s1) + px * c1 + py * s1)
+                p13y = pz - d1 - d6 * az + d5 * (oz * c6 + nz * s6)
+                c3 = (p13x * p13x + p13y * p13y - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
+                if abs(c3) > 1.0 + 1e-12:
+                    continue
+                elbow = math.acos(min(max(c3, -1.0), 1.0))    # a rounding past a straight elbow
+                for q3 in sorted((near(elbow, seed3), near(-elbow, seed3)),
+                                 key=lambda v: abs(v - seed3)):
+                    s3 = math.sin(q3)
+                    u, v = a2 + a3 * c3, a3 * s3
+                    q2 = near(math.atan2(u * p13y - v * p13x, u * p13x + v * p13y), seed2)
+                    c23, s23 = math.cos(q2 + q3), math.sin(q2 + q3)
+                    q4 = near(math.atan2(c23 * x04y - s23 * x04x, x04x * c23 + x04y * s23), seed4)
+                    q = [q1, q2, q3, q4, q5, q6]
+                    for k, (low, high) in enumerate(self._limits):
+                        if q[k] < low:
+                            q[k] += 2.0 * math.pi
+                        elif q[k] > high:
+                            q[k] -= 2.0 * math.pi
+                    if all(low <= v <= high for v, (low, high) in zip(q, self._limits,
+                                                                     strict=True)):
+                        return np.array(q)
+        return None
 
     def inverse(self, target: np.ndarray, seed: np.ndarray, *, tolerance: float = 1e-6,
                 max_step: float = 0.05) -> np.ndarray:

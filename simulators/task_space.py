@@ -19,9 +19,12 @@ from .kinematics import ArmKinematics
 
 __all__ = ["TopDownTCP", "top_down"]
 
-#: Iterations of damped least squares per command: a command 20 ms after the last is a
-#: few millimetres away, reached to 1e-9 in two or three.
+#: Iterations of damped least squares per command, when the closed form has no solution
+#: near the arm's targets.
 ITERATIONS = 6
+#: Largest joint change (rad) a command may ask of the closed form's solution; beyond it
+#: (another branch, near a singularity) damped least squares moves the arm instead.
+LARGEST_JUMP = 0.5
 
 
 def top_down(position: np.ndarray, yaw: float) -> np.ndarray:
@@ -78,37 +81,57 @@ class TopDownTCP:
         ``yaw`` is the azimuth of the TCP's x axis, ``atan2(x_y, x_x)``, taken within pi of
         :attr:`last_yaw`; ``keep`` makes it the new :attr:`last_yaw`.
         """
-        frame = self.arm.tcp(q)
-        yaw = math.atan2(frame[1, 0], frame[0, 0])
+        (x, _, _, p), _ = self.arm._chain(q)
+        return self._values(x, p, keep)
+
+    def _values(self, x: list[float], p: list[float], keep: bool) -> np.ndarray:
+        """The values of a TCP at ``p`` whose x axis is ``x``."""
+        yaw = math.atan2(x[1], x[0])
         last = self.last_yaw
         yaw = last + (yaw - last + math.pi) % (2.0 * math.pi) - math.pi
         if keep:
             self.last_yaw = yaw
-        return np.array([frame[0, 3], frame[1, 3], frame[2, 3], yaw])
+        return np.array([p[0], p[1], p[2], yaw])
 
-    def velocities(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        """Rates of :meth:`values` at joints ``q`` moving at ``qd`` (shapes ``(6,)``), ``(4,)``.
+    def state(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`values` at joints ``q`` and their rates with the joints moving at ``qd``.
 
-        The TCP's linear velocity and the z component of its angular velocity (the yaw rate
-        of a TCP pointing down), from the geometric Jacobian.
+        The rates are the TCP's linear velocity and the z component of its angular velocity
+        (the yaw rate of a TCP pointing down), from the geometric Jacobian.
+
+        Parameters
+        ----------
+        q, qd : ndarray, shape (6,)
+
+        Returns
+        -------
+        values, rates : ndarray, shape (4,)
         """
-        jac = self.arm.jacobian(q)
+        frame, jac = self.arm.tcp_jacobian(q)
         twist = jac @ np.asarray(qd, dtype=float)
-        return np.array([twist[0], twist[1], twist[2], twist[5]])
+        values = self._values(frame[:3, 0], frame[:3, 3], False)
+        return values, np.array([twist[0], twist[1], twist[2], twist[5]])
 
     def joints(self, values: np.ndarray, seed: np.ndarray) -> np.ndarray:
         """Joint targets putting the TCP at ``values`` (``(x, y, z, yaw)``), pointing down.
 
-        Damped least squares from ``seed`` (the arm's current targets, shape ``(6,)``), at
-        most :data:`ITERATIONS` steps of at most 0.3 rad each, within the joint limits: the
-        target itself when it is near, the best of those steps towards it otherwise (an
-        out-of-reach command moves the arm as far as it goes, and raises nothing).
+        The closed-form solution nearest ``seed`` (the arm's current targets, shape
+        ``(6,)``; :meth:`ArmKinematics.closed_form
+        <mixip.simulators.kinematics.ArmKinematics.closed_form>`), exact to rounding. When
+        there is none within :data:`LARGEST_JUMP` of the seed (out of reach, or on another
+        branch), damped least squares from the seed instead: at most :data:`ITERATIONS`
+        steps of at most 0.3 rad each, within the joint limits, so an out-of-reach command
+        moves the arm as far as it goes and raises nothing.
 
         Returns
         -------
         ndarray, shape (6,)
         """
         target = top_down(values[:3], float(values[3]))
-        q, _ = self.arm.solve(target, np.asarray(seed, dtype=float), iterations=ITERATIONS,
-                              damping=1e-6, tolerance=1e-10)
+        seed = np.asarray(seed, dtype=float)
+        q = self.arm.closed_form(target, seed)
+        if q is not None and float(np.max(np.abs(q - seed))) <= LARGEST_JUMP:
+            return q
+        q, _ = self.arm.solve(target, seed, iterations=ITERATIONS, damping=1e-6,
+                              tolerance=1e-10)
         return q

@@ -61,12 +61,14 @@ def test_yaw_is_unwrapped_along_a_movement():
     assert tcp.last_yaw == math.pi
 
 
-def test_velocities_are_the_rates_of_the_values():
+def test_state_is_the_values_and_their_rates():
     tcp = TopDownTCP(ARM, math.pi)
     qd = np.array([0.3, -0.2, 0.1, 0.4, -0.5, 0.2])
     h = 1e-6
     numeric = (tcp.values(NOMINAL + h * qd) - tcp.values(NOMINAL - h * qd)) / (2 * h)
-    assert np.allclose(tcp.velocities(NOMINAL, qd), numeric, atol=1e-6)
+    values, rates = tcp.state(NOMINAL, qd)
+    assert np.array_equal(values, tcp.values(NOMINAL))
+    assert np.allclose(rates, numeric, atol=1e-6)
 
 
 def test_an_out_of_reach_command_moves_the_arm_within_its_limits_and_raises_nothing():
@@ -74,3 +76,46 @@ def test_an_out_of_reach_command_moves_the_arm_within_its_limits_and_raises_noth
     q = tcp.joints(np.array([5.0, 5.0, 5.0, 0.0]), NOMINAL)
     assert np.all(np.isfinite(q)) and not np.array_equal(q, NOMINAL)
     assert np.all(q >= ARM.lower) and np.all(q <= ARM.upper)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.sampled_from(["ur5", "ur10"]),
+       st.lists(st.floats(-math.pi, math.pi), min_size=6, max_size=6),
+       st.floats(-math.pi, math.pi))
+def test_closed_form_inverts_the_forward_kinematics(model, angles, heading):
+    arm = ArmKinematics(model, pose([0.3, -0.2, 0.7], np.array(
+        [[math.cos(heading), -math.sin(heading), 0.0], [math.sin(heading),
+         math.cos(heading), 0.0], [0.0, 0.0, 1.0]])), 0.06)
+    q = np.array(angles)
+    target = arm.tcp(q)
+    solution = arm.closed_form(target, q)
+    if abs(math.sin(q[4])) < 1e-3:
+        # at the wrist singularity the closed form declines; near it q6 = atan2(. / sin q5)
+        # loses digits as 1 / sin q5
+        return
+    assert solution is not None
+    assert np.allclose(arm.tcp(solution), target, atol=1e-10)
+    # seeded at the configuration itself, its own branch is the nearest: q comes back
+    # (to rounding, amplified near the shoulder and elbow singularities)
+    if abs(math.sin(q[2])) > 0.05:
+        assert np.allclose(solution, q, atol=1e-7)
+
+
+def test_closed_form_declines_a_pose_out_of_reach():
+    far = pose([5.0, 0.0, 0.75])
+    assert ARM.closed_form(far, NOMINAL) is None
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-2 * math.pi, 2 * math.pi), min_size=6, max_size=6))
+def test_tcp_and_jacobian_are_the_dh_frames_and_their_derivative(angles):
+    q = np.array(angles)
+    tcp, jac = ARM.tcp_jacobian(q)
+    assert np.allclose(tcp, ARM.frames(q)[-1], atol=1e-14)
+    assert np.array_equal(tcp, ARM.tcp(q)) and np.array_equal(jac, ARM.jacobian(q))
+    h = 1e-6
+    for i in range(6):
+        step = np.zeros(6)
+        step[i] = h
+        numeric = (ARM.tcp(q + step)[:3, 3] - ARM.tcp(q - step)[:3, 3]) / (2 * h)
+        assert np.allclose(jac[:3, i], numeric, atol=1e-8)
