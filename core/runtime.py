@@ -300,10 +300,11 @@ class Loop:
             # 3. robot states
             for name, robot, _ in self.robots:
                 state = robot.state()
-                self._log(getattr(robot, "topic", f"/robot/{name}/state"), now,
-                          {"t": state.t, "values": np.asarray(state.q).tolist(),
-                           "qd": np.asarray(state.qd).tolist(), "fault": state.fault,
-                           **state.fields})
+                if self.recorder is not None:
+                    self._log(getattr(robot, "topic", f"/robot/{name}/state"), now,
+                              {"t": state.t, "values": np.asarray(state.q).tolist(),
+                               "qd": np.asarray(state.qd).tolist(), "fault": state.fault,
+                               **state.fields})
                 if halt is None and state.fault:
                     halt = f"{name}: {state.fault}"
             # 4. commands

@@ -36,7 +36,14 @@ import numpy as np
 from mixip.agents import Agent
 
 from .kinematics import ArmKinematics, JointPath, pose
-from .scene import Scene, _check_positive, _check_seconds, _check_timing, _matrix_quaternion
+from .scene import (
+    Scene,
+    _check_positive,
+    _check_seconds,
+    _check_timing,
+    _matrix_quaternion,
+    transform_point,
+)
 from .task_space import TopDownTCP
 from .ur_models import get_model
 
@@ -380,17 +387,26 @@ class Handover(Scene):
 
     def tcp(self, name: str) -> np.ndarray:
         """World position of the agent ``name``'s TCP, shape ``(3,)``."""
-        frame = self.tool_pose(name)
-        return frame[:3, 3] + TCP_OFFSET * frame[:3, 2]
+        return np.array(self._tcp_point(name))
 
     def grasp_point(self, name: str) -> np.ndarray:
         """World position of the tool's grasp point of the agent ``name``, shape ``(3,)``."""
+        return np.array(self._grasp_point(name))
+
+    def _tcp_point(self, name: str) -> tuple[float, float, float]:
+        arm = self.arms[name]
+        state = self._p.getLinkState(arm.body, arm.tool, computeForwardKinematics=True,
+                                     physicsClientId=self.client)
+        return transform_point(state[4], state[5], (0.0, 0.0, TCP_OFFSET))
+
+    def _grasp_point(self, name: str) -> tuple[float, float, float]:
         side = -1.0 if name == "giver" else 1.0
-        frame = self._tool_frame()
-        return frame[:3, :3] @ np.array([side * GRIP[0], 0.0, -GRIP[2]]) + frame[:3, 3]
+        position, quaternion = self._p.getBasePositionAndOrientation(
+            self.tool, physicsClientId=self.client)
+        return transform_point(position, quaternion, (side * GRIP[0], 0.0, -GRIP[2]))
 
     def _distance(self, name: str) -> float:
-        return float(np.linalg.norm(self.tcp(name) - self.grasp_point(name)))
+        return math.dist(self._tcp_point(name), self._grasp_point(name))
 
     def _attach(self, name: str) -> None:
         p, arm = self._p, self.arms[name]

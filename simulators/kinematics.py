@@ -363,6 +363,8 @@ class JointPath:
         if t >= times[-1]:
             return self.positions[-1].copy()
         i = int(np.searchsorted(times, t, side="right")) - 1
-        span = times[i + 1] - times[i]
-        s = minimum_jerk((t - times[i]) / span) if span > 0 else 1.0
+        span = float(times[i + 1] - times[i])
+        # minimum_jerk of one float, written out (np.clip of a scalar costs 5 us)
+        s = min((t - float(times[i])) / span, 1.0) if span > 0 else 1.0
+        s = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
         return self.positions[i] + s * (self.positions[i + 1] - self.positions[i])

@@ -95,8 +95,9 @@ def record(name: str, n: int = 60, *, seed: int = 0, labels: bool = False,
     """Record ``n`` expert episodes of the registered scene ``name``.
 
     Each episode runs the scripted experts of all agents from the reset to the end of the
-    expert's movement (:attr:`Scene.duration`); every sample period (50 Hz) both agents'
-    joint positions are recorded, with the scene's sensor noise.
+    expert's movement (:attr:`Scene.duration`); every sample period (50 Hz) the agents'
+    DOFs are recorded (their joint positions, with the scene's sensor noise, or in the
+    handover scenes' task space their TCPs' positions and yaws at those joints).
 
     Parameters
     ----------

@@ -38,7 +38,8 @@ from mixip.interfaces import Reading, RobotState
 
 from .ur_models import JOINT_NAMES, TOOL_LINK, get_model, model_path
 
-__all__ = ["Arm", "Outcome", "Scene", "SceneRobot", "SceneSensor"]
+__all__ = ["Arm", "Outcome", "Scene", "SceneRobot", "SceneSensor", "quaternion_rotation",
+           "transform_point"]
 
 
 @dataclass
@@ -326,11 +327,13 @@ class Scene(gymnasium.Env):
         return self.frame(state[4], state[5])
 
     def frame(self, position: Any, quaternion: Any) -> np.ndarray:
-        """The transform of a pybullet position and quaternion ``(x, y, z, w)``, ``(4, 4)``."""
-        out = np.eye(4)
-        out[:3, :3] = np.reshape(self._p.getMatrixFromQuaternion(quaternion), (3, 3))
-        out[:3, 3] = position
-        return out
+        """The transform of a pybullet position and quaternion ``(x, y, z, w)``, ``(4, 4)``.
+
+        The rotation of :func:`quaternion_rotation`.
+        """
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = quaternion_rotation(quaternion)
+        return np.array([[r00, r01, r02, position[0]], [r10, r11, r12, position[1]],
+                         [r20, r21, r22, position[2]], [0.0, 0.0, 0.0, 1.0]])
 
     # ------------------------------------------------------------------ time
     def clock(self) -> float:
@@ -657,6 +660,30 @@ def _check_seconds(label: str, value: Any) -> float:
     if not (value >= 0 and math.isfinite(value)):
         raise ValueError(f"{label} must be a number of seconds >= 0, got {value!r}")
     return float(value)
+
+
+def quaternion_rotation(quaternion: Any) -> tuple[tuple[float, float, float], ...]:
+    """Rows of the rotation of a quaternion ``(x, y, z, w)``, in floats.
+
+    Bullet's own formula (``btMatrix3x3::setRotation``, ``s = 2 / |q|^2``), so the rows equal
+    pybullet's ``getMatrixFromQuaternion`` bit for bit; written out because the scenes
+    read poses every physics step, and that call and the array it fills cost five times as
+    much.
+    """
+    x, y, z, w = quaternion
+    s = 2.0 / (x * x + y * y + z * z + w * w)
+    xs, ys, zs = x * s, y * s, z * s
+    wx, wy, wz, xx, xy, xz, yy, yz, zz = (w * xs, w * ys, w * zs, x * xs, x * ys, x * zs,
+                                          y * ys, y * zs, z * zs)
+    return ((1.0 - (yy + zz), xy - wz, xz + wy), (xy + wz, 1.0 - (xx + zz), yz - wx),
+            (xz - wy, yz + wx, 1.0 - (xx + yy)))
+
+
+def transform_point(position: Any, quaternion: Any, point: Any) -> tuple[float, float, float]:
+    """World coordinates of ``point`` (3 floats) given in the frame of a pybullet pose."""
+    rows = quaternion_rotation(quaternion)
+    return tuple(o + r[0] * point[0] + r[1] * point[1] + r[2] * point[2]
+                 for o, r in zip(position, rows, strict=True))
 
 
 def _matrix_quaternion(rotation: np.ndarray) -> list[float]:

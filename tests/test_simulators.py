@@ -145,6 +145,22 @@ def test_handover_arms_are_tcp_poses_or_joints():
         joint.close()
 
 
+def test_quaternion_rotation_is_pybullets_bit_for_bit():
+    import pybullet
+
+    from mixip.simulators.scene import quaternion_rotation, transform_point
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        quaternion = (rng.normal(size=4) * rng.uniform(0.5, 2.0)).tolist()
+        ours = np.array(quaternion_rotation(quaternion))
+        assert np.array_equal(ours, np.reshape(pybullet.getMatrixFromQuaternion(quaternion),
+                                               (3, 3)))
+        position, point = rng.normal(size=3), rng.normal(size=3)
+        assert np.allclose(transform_point(position, quaternion, point),
+                           ours @ point + position, atol=1e-15)
+
+
 def test_handover_tools_has_three_tasks():
     scene = sim.make("handover-tools")
     try:

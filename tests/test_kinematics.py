@@ -1,4 +1,5 @@
-"""An arm's TCP position and yaw as its DOFs (mixip.simulators.task_space)."""
+"""Arm kinematics of the scenes: forward, closed-form and damped least-squares inverse,
+minimum-jerk paths, and the TCP position and yaw as an arm's DOFs (task space)."""
 
 import math
 
@@ -7,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mixip.simulators.kinematics import ArmKinematics, pose
+from mixip.simulators.kinematics import ArmKinematics, JointPath, minimum_jerk, pose
 from mixip.simulators.task_space import TopDownTCP, top_down
 
 ARM = ArmKinematics("ur10", pose([0.8, 0.0, 0.75]), 0.06)
@@ -119,3 +120,15 @@ def test_tcp_and_jacobian_are_the_dh_frames_and_their_derivative(angles):
         step[i] = h
         numeric = (ARM.tcp(q + step)[:3, 3] - ARM.tcp(q - step)[:3, 3]) / (2 * h)
         assert np.allclose(jac[:3, i], numeric, atol=1e-8)
+
+
+def test_joint_path_is_minimum_jerk_between_waypoints_and_holds_at_its_ends():
+    positions = np.random.default_rng(0).normal(size=(4, 6))
+    path = JointPath(np.array([0.0, 1.0, 2.0, 3.5]), positions)
+    for t in np.linspace(0.01, 3.49, 97):
+        i = int(np.searchsorted(path.times, t, side="right")) - 1
+        s = minimum_jerk((t - path.times[i]) / (path.times[i + 1] - path.times[i]))
+        assert np.allclose(path(t), positions[i] + s * (positions[i + 1] - positions[i]),
+                           atol=1e-15)
+    assert np.array_equal(path(-1.0), positions[0]) and np.array_equal(path(9.0), positions[-1])
+    assert np.array_equal(path(1.0), positions[1])
