@@ -8,6 +8,7 @@ line per (scene, phase) and, with ``--json``, writes every figure and episode ro
     python benchmarks/simulators.py --episodes 100 --demos 60
     python benchmarks/simulators.py --scenes handover --phases known --episodes 10
     python benchmarks/simulators.py --speedup --demos 20 --episodes 20
+    python benchmarks/simulators.py --scenes handover --space joint   # the joint angles
 
 ``--jobs N`` records and evaluates on N processes (the results are the same); ``--speedup``
 instead times recording and evaluation on ``n_jobs=1`` and on every core, in the same run,
@@ -43,6 +44,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="episodes on this many processes (-1: every core)")
     parser.add_argument("--speedup", action="store_true",
                         help="time recording and evaluation serially and on every core")
+    parser.add_argument("--space", choices=["task", "joint"], default=None,
+                        help="the handover scenes' DOFs (default: the scenes' own, task)")
     parser.add_argument("--json", help="write the results to this file")
     args = parser.parse_args(argv)
     if args.speedup:
@@ -50,7 +53,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     results = []
     for name in args.scenes:
         start = time.perf_counter()
-        demos = sim.record(name, n=args.demos, seed=args.seed, n_jobs=args.jobs)
+        params = {"space": args.space} if args.space and name.startswith("handover") else {}
+        demos = sim.record(name, n=args.demos, seed=args.seed, n_jobs=args.jobs, **params)
         print(f"{name}: recorded {len(demos)} demonstrations in "
               f"{time.perf_counter() - start:.0f} s", flush=True)
         for phase in args.phases:
@@ -58,14 +62,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                 observed=demos.agents[0].name, n_basis=args.n_basis, phase=phase,
                 mixture=MIXTURES[name], random_state=args.seed).fit(demos)
             result = sim.evaluate(name, model, episodes=args.episodes, seed=args.seed,
-                                  known_phase=phase == "known", n_jobs=args.jobs)
+                                  known_phase=phase == "known", n_jobs=args.jobs, **params)
             dropped = sum(r["dropped"] for r in result["episodes"])
             print(f"{name:15s} phase {phase:9s} success {result['success_rate']:6.1%}  "
                   f"dropped {dropped:3d}  handover distance "
                   f"{result['mean_handover_distance'] * 100:5.2f} cm  realtime "
                   f"x{result['realtime_factor']:5.1f}  {result['control_rate_hz']:6.0f} "
                   f"ticks/s  ({args.episodes} episodes, {args.demos} demos)", flush=True)
-            results.append({"scene": name, "phase": phase, "mixture": MIXTURES[name],
+            results.append({"scene": name, **params, "phase": phase, "mixture": MIXTURES[name],
                             "demos": args.demos, "n_basis": args.n_basis, **result})
     if args.json:
         with open(args.json, "w", encoding="utf-8") as out:

@@ -21,7 +21,10 @@ them a recording (:meth:`Scene.samples`).
 A scene subclass builds its world in :meth:`Scene._build`, draws an episode in
 :meth:`Scene._draw` (into :attr:`Scene.episode`, with its ``duration``), drives its script
 in :meth:`Scene._before_step` and checks its events in :meth:`Scene._after_step`, deciding
-the episode with :meth:`Scene._finish`.
+the episode with :meth:`Scene._finish`. An agent's DOFs are its joints unless the scene maps
+them: :meth:`Scene._dof_values` (joints to DOFs, for samples and states),
+:meth:`Scene.command` (DOFs to joint targets), :meth:`Scene.dof_state` and
+:meth:`Scene._dof_bounds` (the action's box); the handovers' task space is one such map.
 """
 
 from __future__ import annotations
