@@ -17,7 +17,8 @@ MODULES = {
     "sensors": ("skeleton", "skeleton_osc", "lsl", "ur_rtde", "ur_rtde_backend", "fake_ur",
                 "mcap_log", "replay", "kinematic"),
     "simulators": ("scene", "handover", "high_five", "relay", "recording", "episodes",
-                   "evaluation", "experiments", "video", "ur_models"),
+                   "evaluation", "experiments", "video", "ur_models", "kinematics",
+                   "task_space"),
 }
 
 
