@@ -6,11 +6,13 @@ Registered as a subcommand of the ``mixip`` command line through the
     mixip sim record handover -n 60 -o demos/ --seed 0
     mixip fit demos/ -o handover.npz            # the agents come from demos/recording.json
     mixip sim eval handover handover.npz -n 100 --seed 1 --json
+    mixip sim record handover -n 60 -o joints/ --param space=joint   # a scene parameter
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import json
 import sys
 from collections.abc import Callable
@@ -33,6 +35,26 @@ def _bar(label: str) -> Callable[[int, int], None]:
         print(f"\r{label} [{'#' * filled}{'.' * (30 - filled)}] {done}/{n}", end=end,
               file=sys.stderr, flush=True)
     return show
+
+
+def scene_param(text: str) -> tuple[str, Any]:
+    """``--param KEY=VALUE`` as the pair ``(KEY, VALUE)``.
+
+    ``VALUE`` is read as a Python literal (``0.1``, ``(0.9, 1.1)``), or else kept as the text
+    itself (``space=joint``).
+    """
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip().isidentifier():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE with KEY a parameter name, got "
+                                         f"{text!r}")
+    try:
+        return key.strip(), ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        return key.strip(), value
+
+
+def _params(pairs: list[tuple[str, Any]] | None) -> dict[str, Any]:
+    return dict(pairs or [])
 
 
 class SimCommand:
@@ -58,6 +80,9 @@ class SimCommand:
                               "the recording is the same however it runs")
         rec.add_argument("--labels", action="store_true",
                          help="write each episode's task as its label")
+        rec.add_argument("--param", type=scene_param, action="append", metavar="KEY=VALUE",
+                         help="a parameter of the scene, e.g. space=joint or radius=0.1 "
+                              "(repeatable; kept in recording.json)")
         ev = sub.add_parser("eval", formatter_class=fmt,
                             help="drive the scene's controlled agents with a model",
                             description="Closed-loop evaluation: the observed agent runs its "
@@ -78,6 +103,8 @@ class SimCommand:
                         help="write an animated GIF of every episode (10 frames per "
                              "simulated second) into DIR, created if missing; existing files "
                              "are never replaced")
+        ev.add_argument("--param", type=scene_param, action="append", metavar="KEY=VALUE",
+                        help="a parameter of the scene, as recorded (repeatable)")
         ev.add_argument("--json", action="store_true", help="print every number as JSON")
 
     @staticmethod
@@ -119,7 +146,8 @@ class SimCommand:
         from .recording import record, write_recording
 
         demos = record(args.scene, n=args.n, seed=args.seed, labels=args.labels,
-                       n_jobs=args.jobs, progress=_bar(f"recording {args.scene}"))
+                       n_jobs=args.jobs, progress=_bar(f"recording {args.scene}"),
+                       **_params(args.param))
         meta = write_recording(demos, args.out)
         out(f"wrote {len(demos)} demonstrations of {args.scene} ({demos!r}) and {meta}")
         return 0
@@ -135,7 +163,8 @@ class SimCommand:
         result = evaluate(args.scene, model, episodes=args.n, seed=args.seed,
                           known_phase=args.known_phase, n_jobs=args.jobs,
                           frame_every=None if videos is None else VIDEO_FRAME_S,
-                          progress=None if args.json else _bar(f"evaluating {args.scene}"))
+                          progress=None if args.json else _bar(f"evaluating {args.scene}"),
+                          **_params(args.param))
         if videos is not None:
             from .video import write_gif
 

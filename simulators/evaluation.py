@@ -174,8 +174,14 @@ def _check_model(scene: Any, model: Any, known_phase: bool) -> None:
     want = [(a.name, a.dofs) for a in scene.agents]
     got = [(a.name, a.dofs) for a in agents]
     if sorted(got) != sorted(want) or model.observed != scene.observed:
+        hint = ""
+        if getattr(scene, "space", None) is not None:
+            hint = (f"; the scene's arms are in {scene.space!r} space: make it with the "
+                    f"parameters its demonstrations were recorded with (space='task': TCP "
+                    f"poses, 4 DOFs an arm; space='joint': 6 joints; mixip sim eval --param "
+                    f"space=joint)")
         raise ValueError(f"the model's agents {got} (observed {model.observed!r}) do not match "
-                         f"the scene's {want} (observed {scene.observed!r})")
+                         f"the scene's {want} (observed {scene.observed!r}){hint}")
     if model.phase == "known" and not known_phase:
         raise ValueError("the model estimates no phase (phase='known'): evaluate it with "
                          "known_phase=True, or fit it with phase='particle' or 'bip'")

@@ -200,11 +200,11 @@ class Handover(Scene):
         self.layout = _layout(self.distance, self.meeting_point, self.tools)
         self._velocity = np.array(get_model("ur10").velocity)
         self.space = space
-        self._tcp: dict[str, TopDownTCP] = {}
+        self._task: dict[str, TopDownTCP] = {}
         if space == "task":
             self.agents = (Agent("giver", TopDownTCP.dofs), Agent("taker", TopDownTCP.dofs))
             # the home poses' yaws: the giver's TCP x axis along +x, the taker's along -x
-            self._tcp = {"giver": TopDownTCP(self.layout["giver"], 0.0),
+            self._task = {"giver": TopDownTCP(self.layout["giver"], 0.0),
                          "taker": TopDownTCP(self.layout["taker"], math.pi)}
         super().__init__(render_mode, sensor_noise=sensor_noise, time_step=time_step,
                          position_gain=position_gain)
@@ -217,12 +217,12 @@ class Handover(Scene):
         return 6
 
     def _dof_bounds(self, agent: Agent) -> tuple[np.ndarray, np.ndarray]:
-        if self._tcp:
+        if self._task:
             return -TCP_BOUND, TCP_BOUND.copy()
         return super()._dof_bounds(agent)
 
     def _dof_values(self, name: str, q: np.ndarray, *, keep: bool = False) -> np.ndarray:
-        return self._tcp[name].values(q, keep=keep) if self._tcp else q
+        return self._task[name].values(q, keep=keep) if self._task else q
 
     def command(self, name: str, values: np.ndarray) -> None:
         """Set the arm ``name``'s targets from its DOFs' values (shape ``(4,)`` or ``(6,)``).
@@ -231,16 +231,16 @@ class Handover(Scene):
         (:meth:`TopDownTCP.joints <mixip.simulators.task_space.TopDownTCP.joints>`,
         continued from the arm's current targets).
         """
-        if self._tcp:
-            values = self._tcp[name].joints(values, self.arms[name].target)
+        if self._task:
+            values = self._task[name].joints(values, self.arms[name].target)
         self.set_target(name, values)
 
     def dof_state(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """The arm's joints and their rates, or in task space its TCP's values and rates."""
         q, qd = self.joints(name)
-        if not self._tcp:
+        if not self._task:
             return q, qd
-        return self._tcp[name].state(q, qd)
+        return self._task[name].state(q, qd)
 
     def _extra_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return np.array([-3.0, -3.0, -1.0, 0.0, 0.0]), np.array([3.0, 3.0, 3.0, 1.0, 1.0])
@@ -338,7 +338,7 @@ class Handover(Scene):
 
     def _build(self) -> None:
         p, client, layout = self._p, self.client, self.layout
-        for tcp in self._tcp.values():
+        for tcp in self._task.values():
             tcp.reset()
         floor = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=client)
         world = [p.createMultiBody(0.0, floor, physicsClientId=client)]

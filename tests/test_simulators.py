@@ -322,6 +322,35 @@ def test_mixip_sim_records_fits_and_evaluates(tmp_path, capsys, recording, model
         assert "argument --jobs: expected a non-zero integer" in capsys.readouterr().err
 
 
+def test_mixip_sim_takes_scene_parameters(tmp_path, capsys):
+    from mixip.cli import main
+
+    folder = tmp_path / "joints"
+    assert main(["sim", "record", "handover", "-n", "6", "-o", str(folder), "--seed", "1",
+                 "--param", "space=joint", "--param", "radius=0.1"], out=lambda _m: None) == 0
+    meta = json.loads((folder / "recording.json").read_text())
+    assert meta["agents"] == [{"name": "giver", "dofs": 6}, {"name": "taker", "dofs": 6}]
+    assert meta["params"] == {"space": "joint", "radius": 0.1}
+    assert main(["fit", str(folder), "-o", str(tmp_path / "m.npz"), "--n-basis", "8"],
+                out=lambda _m: None) == 0
+    capsys.readouterr()
+    # the default scene is in task space: the joint model is refused, saying what to pass
+    evaluate = ["sim", "eval", "handover", str(tmp_path / "m.npz"), "-n", "1", "--known-phase"]
+    assert main([*evaluate, "--json"], out=lambda _m: None) == 2
+    assert ("the scene's arms are in 'task' space: make it with the parameters its "
+            "demonstrations were recorded with") in capsys.readouterr().err
+    lines = []
+    assert main([*evaluate, "--json", "--param", "space=joint", "--param", "radius=0.1"],
+                out=lines.append) == 0
+    assert len(json.loads("\n".join(lines))["episodes"]) == 1
+    with pytest.raises(SystemExit):
+        main([*evaluate, "--param", "space"])
+    assert "expected KEY=VALUE with KEY a parameter name, got 'space'" in (
+        capsys.readouterr().err)
+    assert main([*evaluate, "--param", "space=cartesian"]) == 2
+    assert "space must be 'task'" in capsys.readouterr().err
+
+
 def test_mixip_run_drives_a_scene_by_configuration(tmp_path, model, capsys):
     from mixip.cli import main
 
