@@ -55,7 +55,7 @@ def run_scene_demo(scene: str = "handover", out_dir: str | Path = ".", *, plot: 
     demos = record(scene, n=DEMOS, seed=seed, n_jobs=-1)
     say(f"      {demos!r} in {time.perf_counter() - start:.0f} s")
     observed = demos.agents[0].name
-    say(f"[2/4] fitting: {N_BASIS} bases per joint, phase estimated by 'bip', {observed} "
+    say(f"[2/4] fitting: {N_BASIS} bases per DOF, phase estimated by 'bip', {observed} "
         f"observed")
     model = mixip.InteractionPrimitives(observed=observed, n_basis=N_BASIS, phase="bip",
                                         random_state=seed).fit(demos)
