@@ -31,6 +31,7 @@ __all__ = [
     "mvn_logpdf",
     "component_log_densities",
     "logsumexp",
+    "lapack_routines",
     "LowRank",
     "BlockPosterior",
     "Regression",
@@ -60,10 +61,12 @@ def cholesky(cov: np.ndarray, what: str = "covariance") -> np.ndarray:
 _LAPACK: tuple = ()
 
 
-def _lapack() -> tuple:
+def lapack_routines() -> tuple:
     """``(dpotrf, dtrtri, dgemm)`` from scipy's LAPACK and BLAS, on first use.
 
-    (Imported late for ``import mixip``'s time.)
+    The one-reading updates (:meth:`BlockPosterior.condition_reading`, the ``bip``
+    filter's) call them directly: numpy.linalg's overhead is several times the ``P x P``
+    work. Imported late for ``import mixip``'s time.
     """
     global _LAPACK
     if not _LAPACK:
@@ -236,7 +239,7 @@ class BlockPosterior:
             The posterior, with ``log_weights`` increased by each component's exact
             predictive log density of the reading.
         """
-        potrf, trtri, gemm = _lapack()
+        potrf, trtri, gemm = lapack_routines()
         k, m = self.means.shape
         p = self.n_dofs
         n = m // p

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .gaussian import _lapack
+from .gaussian import lapack_routines
 from .interfaces import PhaseEstimate
 from .noise import whiten_step
 from .validation import check_int, check_positive_float
@@ -448,7 +448,7 @@ class Session:
         self.lookahead = float(lookahead)
         self.keep = bool(keep)
         self.prior = model.observed_prior_
-        _lapack()    # import LAPACK now: the first step of a control loop is no slower
+        lapack_routines()    # import LAPACK now: the first step of a control loop is no slower
         self.pipeline = Pipeline([ValidateReading(self), EstimatePhase(self), Condition(self),
                                   Command(self), Safety(self), Issue(self)])
         self.reset()

@@ -78,6 +78,7 @@ with state constraints"), so readings past the end give phase 1.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from statistics import NormalDist
@@ -85,7 +86,13 @@ from typing import Any
 
 import numpy as np
 
-from mixip.gaussian import LOG_2PI, BlockPosterior, component_log_densities, logsumexp
+from mixip.gaussian import (
+    LOG_2PI,
+    BlockPosterior,
+    component_log_densities,
+    lapack_routines,
+    logsumexp,
+)
 from mixip.interfaces import PhaseEstimate, as_fitted
 from mixip.validation import as_generator, check_int, check_positive_float, check_range
 
@@ -261,33 +268,39 @@ class JointEKF:
         ValueError
             If an innovation covariance is not positive definite.
         """
+        potrf, trtri, gemm = lapack_routines()
         k, d = self.means.shape
         p, n = self.n_dofs, self.n_basis
         tau = self.means[:, 0]
         phis, dphis = self.basis(tau), self.basis.derivative(tau)
-        means, covs = np.empty_like(self.means), np.empty_like(self.covs)
+        means, covs = self.means.copy(), self.covs.copy()
         loglik = np.empty(k)
+        # One reading is small work: LAPACK/BLAS are called directly (numpy.linalg's
+        # overhead is several times the P x P work), as in BlockPosterior.condition_reading.
         for c in range(k):          # K is small: 2-D products are faster than batched ones
             mean, cov, phi = self.means[c], self.covs[c], phis[c]
             w = mean[2:].reshape(p, n)
-            pred, slope = w @ phi, w @ dphis[c]                          # h(s), dh/dtau
+            pred, slope = w.dot(phi), w.dot(dphis[c])                    # h(s), dh/dtau
             # J Sigma = dh/dtau Sigma[0] + (I_P kron phi^T) Sigma[2:], shape (P, D)
             js = phi @ cov[2:].reshape(p, n, d)
             js += slope[:, None] * cov[0]
             # innovation covariance J Sigma J^T + alpha I_P (inverse of eq. 3.19); the
             # Cholesky factorisation reads only its lower triangle
-            innov = js[:, 2:].reshape(p, p, n) @ phi
+            innov = js[:, 2:].reshape(p, p, n).dot(phi)
             innov += js[:, :1] * slope
             innov += self._noise
-            chol = _innovation_factor(innov, "EKF")
-            chol_inv = np.linalg.inv(chol)                               # P x P, cheap
-            v = chol_inv @ js                                            # L^-1 J Sigma
-            u = chol_inv @ (z - pred)                                    # L^-1 (z - h(s))
-            means[c] = mean + u @ v                                      # eq. 3.17
-            # eq. 3.18 as Sigma - V^T V; one product, so entries (i, j) and (j, i) are the
-            # same sum and the result is exactly symmetric
-            covs[c] = cov - np.ascontiguousarray(v.T) @ v
-            loglik[c] = -0.5 * (u @ u + 2.0 * np.log(chol.diagonal()).sum() + p * LOG_2PI)
+            chol, info = potrf(innov, lower=1, clean=1, overwrite_a=1)
+            if info:
+                raise ValueError("the EKF innovation covariance is not positive definite; "
+                                 "increase observation_noise")
+            chol_inv = trtri(chol, lower=1)[0]                           # L^-1, P x P
+            v = chol_inv.dot(js)                                         # L^-1 J Sigma
+            u = chol_inv.dot(z - pred)                                   # L^-1 (z - h(s))
+            means[c] += u.dot(v)                                         # eq. 3.17
+            # eq. 3.18 as Sigma - V^T V, in place on the copy (Sigma symmetric)
+            gemm(-1.0, v.T, v.T, beta=1.0, c=covs[c].T, trans_b=1, overwrite_c=1)
+            log_det = sum(map(math.log, chol.diagonal().tolist()))
+            loglik[c] = -0.5 * (u.dot(u) + 2.0 * log_det + p * LOG_2PI)
         _clamp(means, self._bounds, self._previous)
         self.means, self.covs = means, covs
         self.log_weights = self.log_weights + loglik
@@ -761,12 +774,14 @@ class JointPhaseTracker:
             k, m = means.shape[0] // g, means.shape[1]
             grouped = log_w.reshape(k, g)
             log_w = logsumexp(grouped, axis=1)
-            w = np.exp(grouped - log_w[:, None])                        # (K, G)
+            w = np.exp(grouped - log_w[:, None])[:, None, :]            # (K, 1, G)
             hyp_means = means.reshape(k, g, m)
-            means = np.einsum("kg,kgm->km", w, hyp_means)
-            dev = hyp_means - means[:, None, :]
-            covs = (np.einsum("kg,kgmn->kmn", w, covs.reshape(k, g, m, m))
-                    + np.einsum("kg,kgm,kgn->kmn", w, dev, dev))
+            means = (w @ hyp_means)[:, 0]                               # sum_g w_g mu_g
+            dev = hyp_means - means[:, None, :]                          # (K, G, M)
+            # sum_g w_g (Sigma_g + d_g d_g^T), as matrix products (BLAS; einsum's loops
+            # cost several times as much)
+            covs = (w @ covs.reshape(k, g, m * m)).reshape(k, m, m)
+            covs += (dev * w.transpose(0, 2, 1)).transpose(0, 2, 1) @ dev
             covs = 0.5 * (covs + covs.transpose(0, 2, 1))
         return BlockPosterior(means, covs, log_w, self.model.n_observed_dofs)
 
