@@ -59,6 +59,9 @@ class TopDownTCP:
 
     Attributes
     ----------
+    arm : ArmKinematics
+    home_yaw : float
+        The ``yaw`` given: :meth:`reset` goes back to it.
     last_yaw : float
         The yaw of the last reading taken with ``keep=True``: every reading's yaw is the
         one within pi of it, so a movement's yaw is continuous.
