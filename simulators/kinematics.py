@@ -43,9 +43,13 @@ def rotation_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:
 
 
 def minimum_jerk(s: np.ndarray | float) -> np.ndarray | float:
-    """The minimum-jerk profile ``10 s^3 - 15 s^4 + 6 s^5`` of ``s`` clipped to [0, 1]."""
-    s = np.clip(s, 0.0, 1.0)
-    return s ** 3 * (10.0 - 15.0 * s + 6.0 * s * s)
+    """The minimum-jerk profile ``10 s^3 - 15 s^4 + 6 s^5`` of ``s`` clipped to [0, 1].
+
+    A Python float stays a float, clipped without numpy (``np.clip`` of a scalar costs
+    5 µs, and the scenes' paths call this every physics step).
+    """
+    s = min(max(s, 0.0), 1.0) if isinstance(s, float) else np.clip(s, 0.0, 1.0)
+    return s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
 
 
 class ArmKinematics:
@@ -119,17 +123,16 @@ class ArmKinematics:
             v = [ct * y[0] - st * x[0], ct * y[1] - st * x[1], ct * y[2] - st * x[2]]
             p = [p[0] + a * u[0] + d * z[0], p[1] + a * u[1] + d * z[1],
                  p[2] + a * u[2] + d * z[2]]
-            x, y, z = u, [ca * v[0] + sa * z[0], ca * v[1] + sa * z[1], ca * v[2] + sa * z[2]], [
-                ca * z[0] - sa * v[0], ca * z[1] - sa * v[1], ca * z[2] - sa * v[2]]
+            y = [ca * v[0] + sa * z[0], ca * v[1] + sa * z[1], ca * v[2] + sa * z[2]]
+            z = [ca * z[0] - sa * v[0], ca * z[1] - sa * v[1], ca * z[2] - sa * v[2]]
+            x = u
         offset = self.tcp_offset
         tcp = [p[0] + offset * z[0], p[1] + offset * z[1], p[2] + offset * z[2]]
         return [x, y, z, tcp], joints
 
     def tcp(self, q: np.ndarray) -> np.ndarray:
         """World pose of the TCP at joint positions ``q`` (shape ``(6,)``), shape ``(4, 4)``."""
-        (x, y, z, p), _ = self._chain(q)
-        return np.array([[x[0], y[0], z[0], p[0]], [x[1], y[1], z[1], p[1]],
-                         [x[2], y[2], z[2], p[2]], [0.0, 0.0, 0.0, 1.0]])
+        return _transform(self._chain(q)[0])
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """Geometric Jacobian of the TCP at joints ``q`` (shape ``(6,)``), shape ``(6, 6)``.
@@ -153,9 +156,7 @@ class ArmKinematics:
         for (ax, ay, az), (ox, oy, oz) in joints:
             lx, ly, lz = p[0] - ox, p[1] - oy, p[2] - oz
             columns.append((ay * lz - az * ly, az * lx - ax * lz, ax * ly - ay * lx, ax, ay, az))
-        tcp = np.array([[x[0], y[0], z[0], p[0]], [x[1], y[1], z[1], p[1]],
-                        [x[2], y[2], z[2], p[2]], [0.0, 0.0, 0.0, 1.0]])
-        return tcp, np.array(columns).T
+        return _transform((x, y, z, p)), np.array(columns).T
 
     def solve(self, target: np.ndarray, q: np.ndarray, *, iterations: int, damping: float,
               tolerance: float) -> tuple[np.ndarray, float]:
@@ -315,6 +316,13 @@ class ArmKinematics:
         return q
 
 
+def _transform(columns: Sequence[Sequence[float]]) -> np.ndarray:
+    """The ``(4, 4)`` transform of a frame's x, y, z axes and origin (4 triples of floats)."""
+    (x0, x1, x2), (y0, y1, y2), (z0, z1, z2), (p0, p1, p2) = columns
+    return np.array([[x0, y0, z0, p0], [x1, y1, z1, p1], [x2, y2, z2, p2],
+                     [0.0, 0.0, 0.0, 1.0]])
+
+
 def _rotate(rotation: np.ndarray, vector: np.ndarray) -> np.ndarray:
     """``exp([vector]) @ rotation`` (Rodrigues)."""
     angle = float(np.linalg.norm(vector))
@@ -364,7 +372,5 @@ class JointPath:
             return self.positions[-1].copy()
         i = int(np.searchsorted(times, t, side="right")) - 1
         span = float(times[i + 1] - times[i])
-        # minimum_jerk of one float, written out (np.clip of a scalar costs 5 us)
-        s = min((t - float(times[i])) / span, 1.0) if span > 0 else 1.0
-        s = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+        s = minimum_jerk((float(t) - float(times[i])) / span) if span > 0 else 1.0
         return self.positions[i] + s * (self.positions[i + 1] - self.positions[i])

@@ -5,8 +5,9 @@ giver's, wherever the handover point is, while its joint angles depend on that p
 through the inverse kinematics. :class:`TopDownTCP` maps an arm's joints to the four
 coordinates ``(x, y, z, yaw)`` of its TCP (world frame, m and rad; ``yaw`` is the azimuth
 of the TCP's x axis, unwrapped along a movement) and a commanded ``(x, y, z, yaw)`` back
-to joint targets, by damped least squares continued from the arm's current targets, for
-the TCP pointing straight down with that yaw.
+to joint targets for the TCP pointing straight down with that yaw: the closed-form inverse
+kinematics on the branch of the arm's current targets, or damped least squares from them
+when that branch has no solution near.
 """
 
 from __future__ import annotations
