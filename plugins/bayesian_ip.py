@@ -98,7 +98,8 @@ from mixip.validation import as_generator, check_int, check_positive_float, chec
 
 __all__ = ["JointEKF", "JointEnsemble", "JointPhaseTracker", "BayesianIP", "EnsembleBIP",
            "VelocityPrior", "demonstrated_velocity_prior", "fixed_velocity_prior",
-           "velocity_hypotheses", "DEFAULT_EXPECTED_LENGTH"]
+           "velocity_hypotheses", "demo_responsibilities", "merge_hypotheses",
+           "DEFAULT_EXPECTED_LENGTH"]
 
 
 def _innovation_factor(cov: np.ndarray, what: str) -> np.ndarray:
@@ -572,7 +573,7 @@ def demonstrated_velocity_prior(model: Any, *, with_weights: bool = True
     v = 1.0 / (np.asarray(lengths, dtype=float) - 1.0)                   # (n,)
     prior = model.observed_prior
     w = model.observed_weights                                            # (n, M)
-    resp = _demo_responsibilities(prior, w)                               # (n, K)
+    resp = demo_responsibilities(prior, w)                               # (n, K)
     n_k = resp.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):                  # checked below
         d_k = n_k - np.sum(resp ** 2, axis=0) / n_k
@@ -592,8 +593,16 @@ def demonstrated_velocity_prior(model: Any, *, with_weights: bool = True
                          float(v.min()), float(v.max()))
 
 
-def _demo_responsibilities(prior: BlockPosterior, weights: np.ndarray) -> np.ndarray:
-    """``r_ik`` of each demonstration's weights under the prior components, ``(n, K)``."""
+def demo_responsibilities(prior: BlockPosterior, weights: np.ndarray) -> np.ndarray:
+    """``r_ik`` of each demonstration's weights under the prior components, ``(n, K)`` (eq. 3.33).
+
+    Parameters
+    ----------
+    prior : BlockPosterior
+        ``K`` Gaussians over the observed weights.
+    weights : ndarray, shape (n, M)
+        The demonstrations' observed weights.
+    """
     k = prior.means.shape[0]
     if k == 1:
         return np.ones((weights.shape[0], 1))
@@ -656,6 +665,51 @@ def velocity_hypotheses(prior: BlockPosterior, velocity: VelocityPrior, n_hypoth
         cross = np.repeat(velocity.cross * rho, g, axis=0)
     log_weights = np.repeat(prior.log_weights, g) - np.log(g)
     return BlockPosterior(w_means, w_covs, log_weights, prior.n_dofs), means, stds, cross
+
+
+def merge_hypotheses(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarray,
+                     component: np.ndarray, n_components: int, n_dofs: int) -> BlockPosterior:
+    """One Gaussian per component from weighted Gaussian hypotheses (moment matching).
+
+    Component ``k``'s hypotheses ``h`` (``component[h] == k``) with weights ``w_h``
+    proportional to ``exp(log_weights[h])`` give ``mu_k = sum_h w_h mu_h`` and ``Sigma_k =
+    sum_h w_h (Sigma_h + d_h d_h^T)``, ``d_h = mu_h - mu_k``: the mixture's exact mean and
+    covariance. Its log weight is the log-sum-exp of its hypotheses'.
+
+    Parameters
+    ----------
+    means : ndarray, shape (H, M)
+    covs : ndarray, shape (H, M, M)
+    log_weights : ndarray, shape (H,)
+    component : ndarray of int, shape (H,)
+        The component of each hypothesis, non-decreasing (a component's hypotheses are
+        adjacent); every one of ``0 .. n_components - 1`` has one.
+    n_components : int
+    n_dofs : int
+        ``P``.
+
+    Returns
+    -------
+    BlockPosterior
+    """
+    m = means.shape[1]
+    out_means = np.empty((n_components, m))
+    out_covs = np.empty((n_components, m, m))
+    out_log_w = np.empty(n_components)
+    bounds = np.searchsorted(component, np.arange(n_components + 1))
+    for c in range(n_components):
+        own = slice(int(bounds[c]), int(bounds[c + 1]))                 # views, not copies
+        lw = log_weights[own]
+        out_log_w[c] = logsumexp(lw)
+        w = np.exp(lw - out_log_w[c])                                   # (G,)
+        mean = w @ means[own]
+        dev = means[own] - mean                                         # (G, M)
+        # sum_g w_g (Sigma_g + d_g d_g^T) as matrix products (BLAS)
+        cov = (w @ covs[own].reshape(w.size, m * m)).reshape(m, m)
+        cov += (dev * w[:, None]).T @ dev
+        out_means[c] = mean
+        out_covs[c] = 0.5 * (cov + cov.T)
+    return BlockPosterior(out_means, out_covs, out_log_w, n_dofs)
 
 
 # ----------------------------------------------------------------------------- trackers
@@ -756,8 +810,8 @@ class JointPhaseTracker:
         """The filter's posterior over the observed weights, one Gaussian per component.
 
         The weight block of each filter's state (the ensemble's sample mean and covariance
-        of its members); a component's velocity hypotheses are merged by moment matching,
-        weighted by their likelihoods, and its log weight is their log-sum-exp.
+        of its members); a component's velocity hypotheses are merged by
+        :func:`merge_hypotheses`.
         """
         f = self.filter
         if isinstance(f, JointEKF):        # views: the filter replaces, never edits, its arrays
@@ -769,21 +823,12 @@ class JointPhaseTracker:
             covs = dev.transpose(0, 2, 1) @ dev / (members.shape[1] - 1)
             covs = 0.5 * (covs + covs.transpose(0, 2, 1))
         log_w = np.asarray(f.log_weights, dtype=float)
+        p = self.model.n_observed_dofs
         g = self._n_hypotheses
-        if g > 1:
-            k, m = means.shape[0] // g, means.shape[1]
-            grouped = log_w.reshape(k, g)
-            log_w = logsumexp(grouped, axis=1)
-            w = np.exp(grouped - log_w[:, None])[:, None, :]            # (K, 1, G)
-            hyp_means = means.reshape(k, g, m)
-            means = (w @ hyp_means)[:, 0]                               # sum_g w_g mu_g
-            dev = hyp_means - means[:, None, :]                          # (K, G, M)
-            # sum_g w_g (Sigma_g + d_g d_g^T), as matrix products (BLAS; einsum's loops
-            # cost several times as much)
-            covs = (w @ covs.reshape(k, g, m * m)).reshape(k, m, m)
-            covs += (dev * w.transpose(0, 2, 1)).transpose(0, 2, 1) @ dev
-            covs = 0.5 * (covs + covs.transpose(0, 2, 1))
-        return BlockPosterior(means, covs, log_w, self.model.n_observed_dofs)
+        if g == 1:
+            return BlockPosterior(means, covs, log_w, p)
+        k = means.shape[0] // g
+        return merge_hypotheses(means, covs, log_w, np.repeat(np.arange(k), g), k, p)
 
     def batch(self, observed_rows: np.ndarray, phases: np.ndarray | None) -> np.ndarray:
         """Phases of a whole prefix, shape ``(n_steps,)``, from a fresh filter.

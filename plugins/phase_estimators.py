@@ -79,6 +79,7 @@ from .bayesian_ip import (
 from .dtw import STEP_PATTERNS, OpenEndDTW, open_end_dtw
 from .particle_filter import PhaseParticleFilter
 from .resampling import RESAMPLERS
+from .velocity_grid import VelocityGrid
 
 __all__ = ["KnownPhase", "KnownPhaseTracker", "ParticlePhase", "ParticlePhaseTracker",
            "DTWPhase", "DTWPhaseTracker",
@@ -709,6 +710,9 @@ def mixip_register_phase_estimators(registry) -> None:
                  description="open-end DTW against each component's mean trajectory")
     registry.add("bip", BayesianIP,
                  description="EKF over phase, velocity and weights (Campbell & Ben Amor 2017)")
+    registry.add("velocity-grid", VelocityGrid,
+                 description="exact posterior over a static phase velocity: a grid of Kalman "
+                             "filters")
     registry.add("ensemble", EnsembleBIP,
                  description="ensemble Kalman filter over phase, velocity and weights "
                              "(Campbell et al. 2019)")

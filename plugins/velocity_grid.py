@@ -1,0 +1,518 @@
+r"""Exact phase estimation for a movement of one speed: a grid of Kalman filters.
+
+The phase of a demonstration is its normalised time: reading ``t`` of a movement of
+``T`` readings is at ``tau_t = t / (T - 1) = t v``. So for a movement that, like every
+demonstration, is observed from its start, the phase of *every* reading follows from one
+unknown number, the velocity ``v`` (phase per reading), and the estimation problem is the
+posterior over ``v`` and the weights, not a filter over a drifting phase.
+
+Given ``v`` the readings are linear-Gaussian in the observed weights (eq. 3.20-3.22, with
+the model's correlated reading noise, :mod:`mixip.noise`), so ``p(w_o | z_1..t, v)`` is
+an exact Kalman filter and ``p(z_1..t | v)`` its exact marginal likelihood (the product of
+the innovation densities). :class:`VelocityGrid` runs one such filter per velocity of a
+grid and per mixture component, updated together in one batched step, with the prior
+masses of :class:`GridPrior`: a Gaussian kernel density of the demonstrated velocities
+``v_i = 1 / (T_i - 1)`` (weighted by the demonstrations' responsibilities), times the
+grid spacing, and the weights' Gaussian conditional on the velocity. The posterior over
+the hypotheses is then exact on the grid,
+
+``log P(k, v_g | z_1..t) = log P(k, v_g) + sum_s log N(z_s; H_s mu_s, H_s Sigma_s H_s^T
++ alpha I) + const``
+
+(``H_s`` at ``tau_s = min(s v_g, 1)``: a movement past its end stays at phase 1; eq.
+3.17-3.19 per filter), and nothing is linearised: the phase uncertainty is the spread of
+the grid's posterior, however multimodal.
+
+**Refinement.** A fixed grid resolves the velocity only to its spacing, and a likelihood
+sharper than the spacing puts all the mass on one grid point: the phase is then off by up
+to half a spacing times the readings so far. So when the hypotheses of a component that
+hold any mass (within 20 nats of its best), widened by one spacing on each side, span at
+most half of its grid, the component gets a new grid of as many velocities over that
+span, each conditioned exactly on the whole prefix at once
+(:meth:`~mixip.gaussian.BlockPosterior.condition_batch`), with the prior masses of the new
+spacing. A refinement costs ``G`` batch conditionings; it stops once the spacing is below
+``1e-3`` of the velocity.
+
+Compared with ``bip`` (an EKF whose phase may drift), this model cannot follow a
+movement that changes speed part-way relative to the demonstrations; it can follow one
+that is uniformly faster or slower.
+
+The estimate reports the posterior mean and std of the current reading's phase, the mean
+velocity, each component's phase, and (``share_posterior``) the posterior over the
+observed weights: per component, the moment-matched mixture of its filters
+(:func:`~mixip.plugins.bayesian_ip.merge_hypotheses`: exact first and second moments, so
+the session's predictions, linear in the weights, have the exact posterior mean).
+:meth:`VelocityGridTracker.batch` returns the *smoothed* phases of a prefix,
+``E[min(t v, 1) | all readings]``: the phases every past reading had under the final
+posterior, not the filtered ones.
+
+Cost per reading ``O(K G P N M)`` (``M = P N``). Hypotheses whose posterior falls more
+than ``prune`` nats below the best are no longer updated (a component keeps at least its
+best one).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from mixip.gaussian import LOG_2PI, BlockPosterior, logsumexp
+from mixip.interfaces import PhaseEstimate, as_fitted
+from mixip.noise import whiten
+from mixip.validation import check_int, check_positive_float, check_range
+
+from .bayesian_ip import (
+    DEFAULT_EXPECTED_LENGTH,
+    VelocityPrior,
+    demo_responsibilities,
+    demonstrated_velocity_prior,
+    fixed_velocity_prior,
+    merge_hypotheses,
+)
+
+__all__ = ["VelocityGrid", "VelocityGridTracker", "GridPrior", "LIVE_NATS",
+           "FINEST_SPACING"]
+
+#: Silverman's rule of thumb, ``h = 1.06 sigma n^(-1/5)``
+_SILVERMAN = 1.06
+#: hypotheses within this many nats of their component's best count as holding mass
+LIVE_NATS = 20.0
+#: no refinement below this spacing relative to the velocity
+FINEST_SPACING = 1e-3
+
+
+def _spacing(velocities: np.ndarray) -> float:
+    """Spacing of an evenly spaced grid (1 for a single velocity)."""
+    if velocities.size < 2:
+        return 1.0
+    return float(velocities[-1] - velocities[0]) / (velocities.size - 1)
+
+
+class GridPrior:
+    """The prior over ``(k, v)`` and the weights given ``v``: what starts every hypothesis.
+
+    Component ``k``'s velocity density ``p_k`` is a Gaussian kernel density of the
+    demonstrated velocities (``demo_velocities`` given; bandwidth Silverman's rule times
+    ``bandwidth``, at least one grid spacing) or the Gaussian of ``velocity``. A hypothesis
+    at ``v`` on a grid of spacing ``dv`` has the prior mass ``alpha_k p_k(v) dv / Z_k``
+    (``Z_k`` the Riemann sum of ``p_k`` over the first grid, so that refined grids keep the
+    components' masses comparable) and starts from the weights' Gaussian conditional on
+    ``v``, ``N(m_k + c_k (v - vbar_k) / s_k^2, S_k - c_k c_k^T / s_k^2)`` (``N(m_k, S_k)``
+    when ``velocity.cross`` is ``None``).
+
+    Parameters
+    ----------
+    prior : BlockPosterior
+        The model's Gaussians over the observed weights, means ``(K, M)``.
+    velocity : VelocityPrior
+        Its velocity moments (and covariances ``c_k`` with the weights).
+    n_velocities : int
+        ``G``: the first grid is ``G`` velocities evenly spaced over ``[min_speed *
+        slowest, max_speed * fastest]`` (:meth:`VelocityPrior.bounds`); a fixed prior
+        (``slowest == fastest``) spans its mean +/- 3 std instead.
+    demo_velocities : ndarray, shape (n_demos,), optional
+    responsibilities : ndarray, shape (n_demos, K), optional
+        ``r_ik`` of the demonstrations (default all 1).
+    min_speed, max_speed, bandwidth : float
+        See :class:`VelocityGrid`.
+
+    Attributes
+    ----------
+    low, high : float
+        The first grid's ends; refined grids stay inside them.
+    velocities : ndarray, shape (G,)
+        The first grid.
+    covs : ndarray, shape (K, M, M)
+        The weights' covariance given the velocity, per component.
+    """
+
+    def __init__(self, prior: BlockPosterior, velocity: VelocityPrior, n_velocities: int, *,
+                 demo_velocities: np.ndarray | None = None,
+                 responsibilities: np.ndarray | None = None, min_speed: float = 0.9,
+                 max_speed: float = 1.1, bandwidth: float = 1.0) -> None:
+        k, m = prior.means.shape
+        self.n_components, self.n_velocities = k, n_velocities
+        if velocity.fastest > velocity.slowest:
+            low, high = velocity.bounds(min_speed, max_speed)
+        else:
+            centre, spread = velocity.reference, 3.0 * velocity.spread
+            low, high = max(centre - spread, 0.25 * centre), centre + spread
+        self.low, self.high = float(low), float(high)
+        self.velocities = (np.linspace(low, high, n_velocities) if n_velocities > 1
+                           else np.array([velocity.reference]))
+        spacing = _spacing(self.velocities)
+        self._velocity = velocity
+        self._demo_v = demo_velocities
+        self._bandwidths = np.zeros(k)
+        self._demo_log_r = np.zeros((k, 0))
+        if demo_velocities is not None:
+            r = (np.ones((demo_velocities.size, k)) if responsibilities is None
+                 else np.asarray(responsibilities, dtype=float))
+            self._demo_log_r = np.log(np.maximum(r.T, 1e-300))
+            for c in range(k):
+                n_k = float(r[:, c].sum())
+                mean = float(r[:, c] @ demo_velocities) / n_k
+                std = math.sqrt(float(r[:, c] @ (demo_velocities - mean) ** 2) / n_k)
+                self._bandwidths[c] = max(bandwidth * _SILVERMAN * std * n_k ** -0.2,
+                                          spacing if n_velocities > 1 else 0.0, 1e-12)
+        self.log_alpha = np.asarray(prior.log_weights, dtype=float).copy()
+        self._means = prior.means
+        self.covs = prior.covs
+        self._gains = np.zeros((k, m))
+        if velocity.cross is not None:
+            self._gains = velocity.cross / velocity.variances[:, None]         # c_k / s_k^2
+            self.covs = self.covs - velocity.cross[:, :, None] * self._gains[:, None, :]
+        self._log_norm = np.array([logsumexp(self._log_density(c, self.velocities))
+                                   + math.log(spacing) for c in range(k)])
+
+    def _log_density(self, c: int, v: np.ndarray) -> np.ndarray:
+        if self._demo_v is None:
+            return -0.5 * (v - self._velocity.means[c]) ** 2 / self._velocity.variances[c]
+        dev = (v[:, None] - self._demo_v[None, :]) / self._bandwidths[c]
+        return logsumexp(-0.5 * dev * dev + self._demo_log_r[c], axis=1)
+
+    def hypotheses(self, c: int, velocities: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Component ``c``'s hypotheses at evenly spaced ``velocities`` (``(G,)``).
+
+        Returns
+        -------
+        log_weights : ndarray, shape (G,)
+            Prior log masses ``log(alpha_c p_c(v) dv / Z_c)``.
+        means : ndarray, shape (G, M)
+            The weights' means given each velocity (their covariance is ``covs[c]``).
+        """
+        log_w = (self.log_alpha[c] + self._log_density(c, velocities)
+                 + math.log(_spacing(velocities)) - self._log_norm[c])
+        means = self._means[c] + np.outer(velocities - self._velocity.means[c],
+                                          self._gains[c])
+        return log_w, means
+
+
+class VelocityGridTracker:
+    """Per-session state of :class:`VelocityGrid`: ``K G`` Kalman filters side by side.
+
+    Parameters
+    ----------
+    model : FittedModel
+    start : GridPrior
+    prune : float or None
+    refine : bool
+    share_posterior : bool
+        See :class:`VelocityGrid`.
+
+    Attributes
+    ----------
+    velocities : ndarray, shape (H,)
+        Velocity of each live hypothesis, grouped by component in order.
+    log_weights : ndarray, shape (H,)
+        Their unnormalised log posterior.
+    component : ndarray of int, shape (H,)
+        The mixture component of each.
+    means : ndarray, shape (H, M)
+    covs : ndarray, shape (H, M, M)
+        Each filter's posterior over the observed weights.
+    n_readings : int
+        Readings consumed since the last reset.
+    n_refinements : int
+        Grids refined since the last reset.
+    """
+
+    def __init__(self, model: Any, start: GridPrior, prune: float | None, refine: bool,
+                 share_posterior: bool) -> None:
+        self.model = model
+        self._start = start
+        self._prune = prune
+        self._refine = refine
+        self._share = share_posterior
+        self._p = model.n_observed_dofs
+        self._alpha = float(model.observation_noise)
+        self._rho = float(model.noise_correlation)
+        self._k = start.n_components
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the prior."""
+        s, g = self._start, self._start.n_velocities
+        parts = [s.hypotheses(c, s.velocities) for c in range(self._k)]
+        self.velocities = np.tile(s.velocities, self._k)
+        self.log_weights = np.concatenate([lw for lw, _ in parts])
+        self.means = np.concatenate([mu for _, mu in parts])
+        self.covs = np.repeat(s.covs, g, axis=0)
+        self.component = np.repeat(np.arange(self._k), g)
+        self._spacings = np.full(self._k, _spacing(s.velocities))
+        self._previous: tuple[np.ndarray, np.ndarray] | None = None
+        self._rows: list[np.ndarray] = []
+        self.n_readings = 0
+        self.n_refinements = 0
+
+    def _reading(self, reading: np.ndarray) -> np.ndarray:
+        z = np.asarray(reading, dtype=float)
+        if z.shape != (self._p,):
+            raise ValueError(f"expected a reading of shape ({self._p},), got {z.shape}")
+        if not np.all(np.isfinite(z)):
+            raise ValueError("reading contains NaN or inf")
+        return z
+
+    def update(self, reading: np.ndarray, *, phase: float | None = None,
+               t: float | None = None, posterior: BlockPosterior | None = None
+               ) -> PhaseEstimate:
+        """Condition every hypothesis on one reading (eq. 3.17-3.19) and reweigh them.
+
+        Parameters
+        ----------
+        reading : ndarray, shape (P,)
+        phase, t, posterior
+            Ignored (the phase of reading ``t`` is ``t v`` under each hypothesis).
+
+        Returns
+        -------
+        PhaseEstimate
+            The posterior mean and std of this reading's phase, the mean velocity, each
+            component's mean phase and (``share_posterior``) the posterior over the
+            observed weights.
+
+        Raises
+        ------
+        ValueError
+            A reading of the wrong shape or with NaN/inf, or an innovation covariance that
+            is not positive definite.
+        """
+        z = self._reading(reading)
+        tau = np.minimum(self.n_readings * self.velocities, 1.0)
+        phi = self.model.basis(tau)                                     # (H, N)
+        self.n_readings += 1
+        self._rows.append(z)
+        w_phi, w_z, log_jacobian = phi, z, 0.0
+        if self._rho > 0.0 and self._previous is not None:              # AR(1) noise
+            scale = math.sqrt(1.0 - self._rho * self._rho)
+            prev_phi, prev_z = self._previous
+            w_phi = (phi - self._rho * prev_phi) / scale
+            w_z = (z - self._rho * prev_z) / scale
+            log_jacobian = -self._p * math.log(scale)
+        self._previous = (phi, z)
+        self.log_weights += self._condition(w_phi, w_z) + log_jacobian
+        if self._prune is not None:
+            self._drop_unlikely()
+        if self._refine:
+            for c in range(self._k):
+                self._refine_component(c)
+        return self._estimate()
+
+    def _condition(self, phi: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Kalman update of every hypothesis in place; return the innovation log densities."""
+        h, m = self.means.shape
+        p = self._p
+        n = m // p
+        cross = (phi[:, None, None, :] @ self.covs.reshape(h, p, n, m))[:, :, 0, :]
+        innov = (cross.reshape(h, p, p, n) @ phi[:, None, :, None])[..., 0]   # H S H^T
+        innov[:, range(p), range(p)] += self._alpha
+        resid = z - (self.means.reshape(h, p, n) @ phi[:, :, None])[..., 0]
+        try:
+            chol = np.linalg.cholesky(innov)
+        except np.linalg.LinAlgError:
+            raise ValueError("an innovation covariance of the velocity grid is not positive "
+                             "definite; increase the observation noise") from None
+        inv_chol = np.linalg.inv(chol)
+        v = inv_chol @ cross                                              # L^-1 H S, (H, P, M)
+        u = (inv_chol @ resid[:, :, None])[..., 0]                        # L^-1 r, (H, P)
+        self.means += (u[:, None, :] @ v)[:, 0]                          # eq. 3.17
+        self.covs -= np.swapaxes(v, 1, 2) @ v                            # eq. 3.18
+        log_det = np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
+        return -0.5 * (np.einsum("hp,hp->h", u, u) + 2.0 * log_det + p * LOG_2PI)
+
+    def _keep(self, keep: np.ndarray) -> None:
+        self.velocities, self.log_weights = self.velocities[keep], self.log_weights[keep]
+        self.means, self.covs = self.means[keep], self.covs[keep]
+        self.component = self.component[keep]
+        if self._previous is not None:
+            self._previous = (self._previous[0][keep], self._previous[1])
+
+    def _drop_unlikely(self) -> None:
+        lw = self.log_weights
+        keep = lw >= lw.max() - self._prune
+        if keep.all():
+            return
+        for c in np.unique(self.component[~keep]):         # each component keeps its best
+            own = np.flatnonzero(self.component == c)
+            keep[own[np.argmax(lw[own])]] = True
+        if not keep.all():
+            self._keep(keep)
+
+    def _refine_component(self, c: int) -> None:
+        """A finer grid for component ``c`` when its mass spans at most half of its grid."""
+        g = self._start.n_velocities
+        own = np.flatnonzero(self.component == c)
+        lw = self.log_weights[own]
+        if lw.max() < self.log_weights.max() - LIVE_NATS:     # a component without mass
+            return
+        live = self.velocities[own][lw >= lw.max() - LIVE_NATS]
+        spacing = self._spacings[c]
+        low = max(float(live.min()) - spacing, self._start.low)
+        high = min(float(live.max()) + spacing, self._start.high)
+        if g < 2 or high - low > spacing * (g - 1) / 2.0 or \
+                spacing < FINEST_SPACING * float(live.mean()):
+            return
+        velocities = np.linspace(low, high, g)
+        log_w, means = self._start.hypotheses(c, velocities)
+        rows = np.asarray(self._rows)
+        steps = np.arange(rows.shape[0], dtype=float)
+        new_means = np.empty_like(means)
+        new_covs = np.empty((g, *self.covs.shape[1:]))
+        basis = self.model.basis
+        for j, v in enumerate(velocities):
+            phis = basis(np.minimum(steps * v, 1.0))
+            w_phis, w_rows, log_jacobian = whiten(phis, rows, self._rho)
+            post = BlockPosterior(means[j][None], self._start.covs[c][None], np.zeros(1),
+                                  self._p).condition_batch(w_phis, w_rows, self._alpha)
+            new_means[j], new_covs[j] = post.means[0], post.covs[0]
+            log_w[j] += post.log_weights[0] + log_jacobian
+        last = basis(np.minimum((rows.shape[0] - 1) * velocities, 1.0))
+        keep = self.component != c
+        at = int(np.searchsorted(self.component[keep], c))        # components stay in order
+        self.velocities = np.insert(self.velocities[keep], at, velocities)
+        self.log_weights = np.insert(self.log_weights[keep], at, log_w)
+        self.means = np.insert(self.means[keep], at, new_means, axis=0)
+        self.covs = np.insert(self.covs[keep], at, new_covs, axis=0)
+        self.component = np.insert(self.component[keep], at, np.full(g, c))
+        if self._previous is not None:
+            self._previous = (np.insert(self._previous[0][keep], at, last, axis=0),
+                              self._previous[1])
+        self._spacings[c] = _spacing(velocities)
+        self.n_refinements += 1
+
+    def _responsibilities(self) -> np.ndarray:
+        w = np.exp(self.log_weights - self.log_weights.max())
+        return w / w.sum()
+
+    def _estimate(self) -> PhaseEstimate:
+        tau = np.minimum((self.n_readings - 1) * self.velocities, 1.0)
+        w = self._responsibilities()
+        phase = float(w @ tau)
+        spread = float(w @ (tau - phase) ** 2)
+        bounds = np.searchsorted(self.component, np.arange(self._k + 1))
+        per_component = np.array([
+            float(w[a:b] @ tau[a:b]) / max(float(w[a:b].sum()), np.finfo(float).tiny)
+            for a, b in zip(bounds[:-1], bounds[1:], strict=True)])
+        return PhaseEstimate(min(max(phase, 0.0), 1.0), math.sqrt(max(spread, 0.0)),
+                             float(w @ self.velocities), per_component,
+                             self.weights_posterior() if self._share else None)
+
+    def weights_posterior(self) -> BlockPosterior:
+        """The posterior over the observed weights: per component, its filters moment-matched."""
+        return merge_hypotheses(self.means, self.covs, self.log_weights, self.component,
+                                self._k, self._p)
+
+    def batch(self, observed_rows: np.ndarray, phases: np.ndarray | None) -> np.ndarray:
+        """Phases of a whole prefix, shape ``(n_steps,)``, from a fresh grid.
+
+        Every row is consumed by :meth:`update`, so later updates continue from the
+        prefix. Without ``phases`` the result is the smoothed phase of each row,
+        ``E[min(t v, 1) | all rows]``; with them, they are returned clamped to [0, 1].
+        """
+        rows = np.asarray(observed_rows, dtype=float)
+        if rows.ndim != 2 or rows.shape[1] != self._p:
+            raise ValueError(f"expected observed rows of shape (n_steps, {self._p}), got "
+                             f"{rows.shape}")
+        given = None
+        if phases is not None:
+            given = np.clip(np.asarray(phases, dtype=float), 0.0, 1.0)
+            if given.shape != (rows.shape[0],):
+                raise ValueError(f"expected {rows.shape[0]} phases, got {given.shape}")
+        self.reset()
+        for row in rows:
+            self.update(row)
+        if given is not None:
+            return given
+        steps = np.arange(rows.shape[0], dtype=float)
+        return np.minimum(steps[:, None] * self.velocities[None, :], 1.0) @ \
+            self._responsibilities()
+
+
+class VelocityGrid:
+    """Exact posterior over a static phase velocity and the weights (a grid of Kalman filters).
+
+    See the module docstring for the model. Cost per reading ``O(K G P N M)``.
+
+    Parameters
+    ----------
+    n_velocities : int
+        ``G`` (>= 1), velocities per mixture component.
+    min_speed, max_speed : float
+        The first grid spans ``[min_speed * slowest, max_speed * fastest]`` of the
+        demonstrated velocities (``0 < min_speed <= 1 <= max_speed``): by default movements
+        up to 10 % slower than the slowest and 10 % faster than the fastest demonstration.
+    bandwidth : float
+        The kernel density's bandwidth relative to Silverman's rule (> 0).
+    velocity_weights : bool
+        Start each filter from the weights' Gaussian conditional on its velocity (True) or
+        from the component's Gaussian (False).
+    expected_length : float, optional
+        Typical readings per movement (> 1): the velocity prior is then the Gaussian
+        ``N(v0, (velocity_spread v0)^2)``, ``v0 = 1 / (expected_length - 1)``, over a grid
+        of +/- 3 std, instead of the demonstrations' density. Also used (150 when ``None``)
+        for a model without ``lengths``.
+    velocity_spread : float
+        The fixed prior's relative std (> 0).
+    refine : bool
+        Refine a component's grid where its mass is (module docstring; default True).
+    prune : float or None
+        Hypotheses whose log posterior falls this many nats below the best are no longer
+        updated (> 0; default 40, a weight below 4e-18); ``None`` updates all.
+    share_posterior : bool
+        Hand the session the grid's posterior over the observed weights (default True);
+        False: the session conditions at the reported phase.
+    """
+
+    def __init__(self, n_velocities: int = 24, *, min_speed: float = 0.9,
+                 max_speed: float = 1.1, bandwidth: float = 1.0, velocity_weights: bool = True,
+                 expected_length: float | None = None, velocity_spread: float = 0.3,
+                 refine: bool = True, prune: float | None = 40.0,
+                 share_posterior: bool = True) -> None:
+        self.n_velocities = check_int(n_velocities, "n_velocities", minimum=1)
+        self.min_speed = check_range(min_speed, "min_speed", 0.0, 1.0, open_low=True)
+        self.max_speed = check_range(max_speed, "max_speed", 1.0)
+        self.bandwidth = check_positive_float(bandwidth, "bandwidth")
+        for name, value in (("velocity_weights", velocity_weights), ("refine", refine),
+                            ("share_posterior", share_posterior)):
+            if not isinstance(value, bool):
+                raise ValueError(f"{name} must be True or False, got {value!r}")
+        self.velocity_weights = velocity_weights
+        self.refine = refine
+        self.share_posterior = share_posterior
+        self.expected_length = None if expected_length is None else check_range(
+            expected_length, "expected_length", 1.0, open_low=True)
+        self.velocity_spread = check_positive_float(velocity_spread, "velocity_spread")
+        self.prune = None if prune is None else check_positive_float(prune, "prune")
+
+    def start(self, model: Any) -> VelocityGridTracker:
+        """Return a fresh tracker for a :class:`~mixip.interfaces.FittedModel` (or a model)."""
+        model = as_fitted(model)
+        prior = model.observed_prior
+        learned = None
+        if self.expected_length is None:
+            learned = demonstrated_velocity_prior(model, with_weights=self.velocity_weights)
+        if learned is not None:
+            demo_v = 1.0 / (np.asarray(model.lengths, dtype=float) - 1.0)
+            start = GridPrior(prior, learned, self.n_velocities, demo_velocities=demo_v,
+                              responsibilities=demo_responsibilities(
+                                  prior, model.observed_weights),
+                              min_speed=self.min_speed, max_speed=self.max_speed,
+                              bandwidth=self.bandwidth)
+        else:
+            fixed = fixed_velocity_prior(prior.means.shape[0],
+                                         self.expected_length or DEFAULT_EXPECTED_LENGTH,
+                                         self.velocity_spread)
+            start = GridPrior(prior, fixed, self.n_velocities)
+        return VelocityGridTracker(model, start, self.prune, self.refine,
+                                   self.share_posterior)
+
+    def params(self) -> dict[str, Any]:
+        """The constructor parameters (JSON-serialisable)."""
+        return {"n_velocities": self.n_velocities, "min_speed": self.min_speed,
+                "max_speed": self.max_speed, "bandwidth": self.bandwidth,
+                "velocity_weights": self.velocity_weights,
+                "expected_length": self.expected_length,
+                "velocity_spread": self.velocity_spread, "refine": self.refine,
+                "prune": self.prune, "share_posterior": self.share_posterior}

@@ -1,0 +1,246 @@
+"""The ``velocity-grid`` phase estimator: exact Kalman filters over a grid of phase velocities."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import mixip
+from mixip.datasets import synthetic_handover
+from mixip.gaussian import BlockPosterior, logsumexp
+from mixip.noise import whiten
+from mixip.plugins.bayesian_ip import merge_hypotheses
+from mixip.plugins.velocity_grid import GridPrior, VelocityGrid
+
+
+@pytest.fixture(scope="module")
+def data():
+    return synthetic_handover(50, rng=4)
+
+
+def _fit(data, **options):
+    return mixip.InteractionPrimitives(observed="leader", n_basis=10, **options).fit(
+        data.demonstrations(range(40)))
+
+
+@pytest.fixture(scope="module")
+def model(data):
+    return _fit(data, observation_noise=2e-4, noise_correlation=0.0)
+
+
+@pytest.fixture(scope="module")
+def correlated(data):
+    return _fit(data, observation_noise=2e-4, noise_correlation=0.8)
+
+
+def _expected(tracker, model, rows):
+    """Each hypothesis's exact posterior and log weight, recomputed in one batch per filter."""
+    start = tracker._start
+    fitted = model.fitted_
+    steps = np.arange(rows.shape[0], dtype=float)
+    means, covs, log_w = [], [], []
+    for c in range(start.n_components):
+        own = tracker.component == c
+        velocities = tracker.velocities[own]
+        prior_lw, prior_means = start.hypotheses(c, velocities)
+        for j, v in enumerate(velocities):
+            phis = fitted.basis(np.minimum(steps * v, 1.0))
+            w_phis, w_rows, jac = whiten(phis, rows, fitted.noise_correlation)
+            post = BlockPosterior(prior_means[j][None], start.covs[c][None], np.zeros(1),
+                                  fitted.n_observed_dofs).condition_batch(
+                w_phis, w_rows, fitted.observation_noise)
+            means.append(post.means[0])
+            covs.append(post.covs[0])
+            log_w.append(prior_lw[j] + post.log_weights[0] + jac)
+    return np.array(means), np.array(covs), np.array(log_w)
+
+
+@pytest.mark.parametrize("which", ["model", "correlated"])
+def test_each_filter_is_the_exact_posterior_at_its_velocity(request, data, which):
+    model = request.getfixturevalue(which)
+    rows = data.trajectories[41][:60, :6]
+    tracker = VelocityGrid(n_velocities=7, refine=False, prune=None).start(model)
+    for row in rows:
+        tracker.update(row)
+    means, covs, log_w = _expected(tracker, model, rows)
+    np.testing.assert_allclose(tracker.means, means, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(tracker.covs, covs, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(tracker.log_weights, log_w, rtol=1e-10, atol=1e-7)
+
+
+def test_refined_grids_are_exact_too(data, correlated):
+    rows = data.trajectories[42][:, :6]
+    tracker = VelocityGrid(n_velocities=9, prune=None).start(correlated)
+    for row in rows[:150]:
+        tracker.update(row)
+    assert tracker.n_refinements >= 1
+    spacing = np.diff(tracker.velocities)
+    assert spacing.max() <= np.diff(tracker._start.velocities)[0] / 2      # finer than the first
+    means, covs, log_w = _expected(tracker, correlated, rows[:150])
+    np.testing.assert_allclose(tracker.means, means, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(tracker.log_weights, log_w, rtol=1e-10, atol=1e-7)
+
+
+def test_recovers_the_velocity_when_the_model_is_true(model):
+    """Readings drawn from the model itself: the grid's posterior finds the movement's length."""
+    fitted = model.fitted_
+    gen = np.random.default_rng(0)
+    prior = fitted.observed_prior
+    estimator = VelocityGrid(velocity_weights=False)
+    for length in (110, 150, 190):
+        w = gen.multivariate_normal(prior.means[0], prior.covs[0])
+        phases = np.linspace(0.0, 1.0, length)
+        clean = (w.reshape(6, -1) @ fitted.basis(phases).T).T
+        rows = clean + gen.normal(0.0, np.sqrt(fitted.observation_noise), clean.shape)
+        tracker = estimator.start(model)
+        for row in rows[:int(0.8 * length)]:
+            est = tracker.update(row)
+        truth = phases[int(0.8 * length) - 1]
+        assert abs(est.phase - truth) < 0.01
+        assert abs(est.phase - truth) < 4 * est.std + 1e-3
+        assert est.velocity == pytest.approx(1.0 / (length - 1), rel=0.02)
+
+
+def test_posterior_mass_sums_and_the_estimate_is_its_mean(data, model):
+    tracker = VelocityGrid(n_velocities=11).start(model)
+    for row in data.trajectories[43][:50, :6]:
+        est = tracker.update(row)
+    w = np.exp(tracker.log_weights - logsumexp(tracker.log_weights))
+    tau = np.minimum((tracker.n_readings - 1) * tracker.velocities, 1.0)
+    assert est.phase == pytest.approx(float(w @ tau), abs=1e-12)
+    assert est.std == pytest.approx(float(np.sqrt(w @ (tau - w @ tau) ** 2)), abs=1e-12)
+    assert est.velocity == pytest.approx(float(w @ tracker.velocities), abs=1e-15)
+    post = est.posterior
+    assert post.means.shape == (1, 60)
+    np.testing.assert_allclose(post.means[0], w @ tracker.means, atol=1e-12)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(2, 6), st.integers(0, 10_000))
+def test_merge_hypotheses_gives_the_mixture_moments(g, seed):
+    gen = np.random.default_rng(seed)
+    m = 4
+    means = gen.normal(size=(2 * g, m))
+    factors = gen.normal(size=(2 * g, m, m))
+    covs = factors @ np.swapaxes(factors, 1, 2) + np.eye(m)
+    log_w = gen.normal(size=2 * g)
+    merged = merge_hypotheses(means, covs, log_w, np.repeat([0, 1], g), 2, 2)
+    for c in range(2):
+        own = slice(c * g, (c + 1) * g)
+        w = np.exp(log_w[own] - logsumexp(log_w[own]))
+        mean = w @ means[own]
+        second = np.einsum("g,gij->ij", w, covs[own] + np.einsum("gi,gj->gij", means[own],
+                                                                 means[own]))
+        np.testing.assert_allclose(merged.means[c], mean, atol=1e-12)
+        np.testing.assert_allclose(merged.covs[c], second - np.outer(mean, mean), atol=1e-10)
+        assert merged.log_weights[c] == pytest.approx(logsumexp(log_w[own]))
+
+
+def test_session_predicts_from_the_grid_posterior(data, model):
+    grid_model = model.with_phase("velocity-grid")
+    session = grid_model.session()
+    tracker = VelocityGrid().start(model)
+    for row in data.trajectories[44][:70, :6]:
+        session.step(row)
+        tracker.update(row)
+    at = np.linspace(0.0, 1.0, 25)
+    expected = grid_model.predict_from(tracker.weights_posterior(), at)
+    np.testing.assert_allclose(session.predict(at=at).mean, expected.mean, atol=1e-10)
+
+
+def test_batch_gives_smoothed_phases_and_continues(data, model):
+    rows = data.trajectories[45][:, :6]
+    estimator = VelocityGrid()
+    tracker = estimator.start(model)
+    phases = tracker.batch(rows[:80], None)
+    w = np.exp(tracker.log_weights - logsumexp(tracker.log_weights))
+    np.testing.assert_allclose(phases, np.arange(80) * (w @ tracker.velocities), atol=1e-12)
+    assert np.all(np.diff(phases) > 0)
+    after = tracker.update(rows[80])
+    streamed = estimator.start(model)
+    for row in rows[:81]:
+        est = streamed.update(row)
+    assert after.phase == pytest.approx(est.phase, abs=1e-12)
+    given_phases = np.linspace(0.0, 0.5, 80)
+    np.testing.assert_array_equal(estimator.start(model).batch(rows[:80], given_phases),
+                                  given_phases)
+
+
+def test_smoothed_phases_predict_better_than_filtered(data, model):
+    """``model.predict`` without phases uses the smoothed phases of the whole prefix."""
+    grid_model = model.with_phase("velocity-grid")
+    errors = []
+    for i in range(40, 50):
+        traj = data.trajectories[i]
+        n = int(0.5 * len(traj))
+        truth = np.linspace(0.0, 1.0, len(traj))
+        phases = grid_model.backends_["phase"][1].start(grid_model).batch(traj[:n, :6], None)
+        errors.append(np.abs(phases - truth[:n]).mean())
+    assert np.median(errors) < 0.02
+
+
+def test_mixture_recognises_the_task():
+    tasks = synthetic_handover(48, n_tasks=3, rng=5)
+    labels = np.asarray(tasks.labels)
+    model = mixip.InteractionPrimitives(observed="leader", n_basis=10,
+                                        phase="velocity-grid").fit(
+        tasks.demonstrations(range(36)), labels=labels[:36])
+    right = 0
+    for i in range(36, 48):
+        traj = tasks.trajectories[i]
+        session = model.session()
+        for row in traj[:int(0.3 * len(traj)), :6]:
+            out = session.step(row)
+        right += int(np.argmax(out.responsibilities) == labels[i])
+    assert right == 12
+
+
+def test_pruning_changes_nothing_visible(data, model):
+    rows = data.trajectories[46][:, :6]
+    kept = VelocityGrid(prune=None).start(model)
+    pruned = VelocityGrid(prune=20.0).start(model)
+    for row in rows:
+        a, b = kept.update(row), pruned.update(row)
+        assert b.phase == pytest.approx(a.phase, abs=1e-7)
+    assert pruned.velocities.size < kept.velocities.size
+
+
+def test_fixed_prior_without_lengths(model):
+    start = VelocityGrid(expected_length=120.0, n_velocities=5).start(model)._start
+    v0 = 1.0 / 119.0
+    # mean +/- 3 std (spread 0.3), at least a quarter of the mean
+    np.testing.assert_allclose(start.velocities, np.linspace(0.25 * v0, 1.9 * v0, 5))
+    assert isinstance(start, GridPrior)
+
+
+def test_bad_readings_and_parameters(model):
+    tracker = VelocityGrid().start(model)
+    with pytest.raises(ValueError, match=r"expected a reading of shape \(6,\), got \(5,\)"):
+        tracker.update(np.zeros(5))
+    with pytest.raises(ValueError, match="reading contains NaN or inf"):
+        tracker.update(np.full(6, np.nan))
+    with pytest.raises(ValueError, match=r"expected observed rows of shape \(n_steps, 6\)"):
+        tracker.batch(np.zeros((3, 4)), None)
+    with pytest.raises(ValueError, match="expected 3 phases"):
+        tracker.batch(np.zeros((3, 6)), np.zeros(2))
+    cases = [({"n_velocities": 0}, "n_velocities"), ({"min_speed": 0.0}, r"min_speed .*\(0"),
+             ({"max_speed": 0.5}, "max_speed"), ({"bandwidth": -1.0}, "bandwidth"),
+             ({"refine": "yes"}, "refine must be True or False"),
+             ({"prune": 0.0}, "prune"), ({"expected_length": 1.0}, "expected_length")]
+    for params, message in cases:
+        with pytest.raises(ValueError, match=message):
+            VelocityGrid(**params)
+
+
+def test_registered_and_saved(tmp_path, data):
+    assert "velocity-grid" in mixip.default_registries(refresh=True).phase.names()
+    model = _fit(data, phase="velocity-grid", phase_params={"n_velocities": 12})
+    path = tmp_path / "grid.json"
+    model.save(path)
+    loaded = mixip.load_model(path)
+    rows = data.trajectories[47][:40, :6]
+    a, b = model.session(), loaded.session()
+    for row in rows:
+        out_a, out_b = a.step(row), b.step(row)
+    assert out_b.phase == out_a.phase
+    np.testing.assert_array_equal(out_b.command, out_a.command)
