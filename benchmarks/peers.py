@@ -19,7 +19,9 @@ trajectory (rows ``n_obs .. end``, predicted at their true phases):
 Rows (``--mixip-phase`` chooses mixip's phase estimators):
 
 ``mixip known``
-    ``InteractionPrimitives(n_basis=15)``; prediction ``model.predict(prefix, phases=truth,
+    ``InteractionPrimitives(n_basis=15)`` (with ``--calibration cv``,
+    ``calibration="cv"``: the band calibrated on the training set, for this and the
+    estimator rows); prediction ``model.predict(prefix, phases=truth,
     at=truth)``; time: ``session.step(reading, phase=truth)``.
 ``mixip <estimator>``
     The same model with ``phase=<estimator>`` (default ``bip`` and ``particle``); readings
@@ -330,11 +332,15 @@ class MixipKnown(Method):
 
     key, label, library = "mixip-known", "mixip known", "mixip"
 
+    def __init__(self, calibration: str | None = None) -> None:
+        super().__init__()
+        self.calibration = calibration
+
     def fit(self, bset: BenchSet) -> None:
-        """Fit ``InteractionPrimitives(n_basis=15)`` with its defaults."""
+        """Fit ``InteractionPrimitives(n_basis=15, calibration=...)``, defaults otherwise."""
         self.p = bset.n_observed
-        self.model = mixip.InteractionPrimitives(observed=bset.observed,
-                                                 n_basis=N_BASIS).fit(bset.train)
+        self.model = mixip.InteractionPrimitives(observed=bset.observed, n_basis=N_BASIS,
+                                                 calibration=self.calibration).fit(bset.train)
         self.noise = float(self.model.observation_noise_)
 
     def run(self, traj: np.ndarray, truth: np.ndarray, stops: Sequence[int]) -> DemoRun:
@@ -363,17 +369,19 @@ class MixipEstimated(Method):
     library = "mixip"
     estimates_phase = True
 
-    def __init__(self, estimator: str) -> None:
+    def __init__(self, estimator: str, calibration: str | None = None) -> None:
         super().__init__()
         self.estimator = estimator
+        self.calibration = calibration
         self.key = f"mixip-{estimator}"
         self.label = f"mixip {estimator}"
 
     def fit(self, bset: BenchSet) -> None:
-        """Fit the model with ``phase=<estimator>`` (``random_state=0``)."""
+        """Fit the model with ``phase=<estimator>`` (``random_state=0``, ``calibration``)."""
         self.p = bset.n_observed
         self.model = mixip.InteractionPrimitives(observed=bset.observed, n_basis=N_BASIS,
                                                  phase=self.estimator,
+                                                 calibration=self.calibration,
                                                  random_state=0).fit(bset.train)
         self.noise = float(self.model.observation_noise_)
 
@@ -708,9 +716,10 @@ def _summarise(per_demo: list[dict[str, list[float]]], step_ns: list[int],
 
 # ---------------------------------------------------------------------------- run
 def _build_methods(modules: dict[str, Any], mixip_phase: Sequence[str],
-                   intprim_noise: Sequence[float], quick: bool) -> list[Method]:
-    methods: list[Method] = [MixipKnown()]
-    methods += [MixipEstimated(name) for name in mixip_phase]
+                   intprim_noise: Sequence[float], quick: bool,
+                   calibration: str | None = None) -> list[Method]:
+    methods: list[Method] = [MixipKnown(calibration)]
+    methods += [MixipEstimated(name, calibration) for name in mixip_phase]
     if "intprim" in modules:
         n_val = 2 if quick else 5
         methods.append(IntprimMethod(modules["intprim"], True, intprim_noise, n_val))
@@ -787,6 +796,7 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
         data_dir: Path | str | None = None, mixip_phase: Sequence[str] = ("bip", "particle"),
         intprim_noise: Sequence[float] = (1.0, 4.0, 16.0),
         intprim_path: Path | str | None = None, blas_threads: int | None = 1,
+        calibration: str | None = None,
         progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the benchmark and return every number.
 
@@ -811,6 +821,8 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
     blas_threads : int or None
         BLAS threads for the whole run (``None``: leave alone). One thread suits the small
         products of a per-reading update, on every library alike.
+    calibration : {None, "cv"}
+        The mixip rows' ``calibration`` (their band; the mean is the same).
     progress : callable, optional
         Receives progress lines (default: stderr).
 
@@ -842,7 +854,7 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
         bsets, set_reasons = load_sets(names, n_test, None if data_dir is None
                                        else Path(data_dir), say)
         for bset in bsets:
-            methods = _build_methods(modules, mixip_phase, intprim_noise, quick)
+            methods = _build_methods(modules, mixip_phase, intprim_noise, quick, calibration)
             say(f"[{bset.name}] {len(bset.train)} training, {len(bset.test)} held-out, "
                 f"methods: {', '.join(m.label for m in methods)}")
             result = _run_set(bset, methods, say)
@@ -856,6 +868,7 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
             "skipped": {"peers": peer_reasons, "sets": set_reasons},
             "settings": {"n_test": n_test, "quick": quick, "mixip_phase": list(mixip_phase),
                          "intprim_noise": list(intprim_noise), "blas_threads": blas_threads,
+                         "calibration": calibration,
                          "n_basis": N_BASIS, "machine": platform.machine(),
                          "versions": versions},
             "elapsed_s": time.perf_counter() - t_start}
@@ -984,6 +997,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help=f"folder holding the intprim package (default {DEFAULT_INTPRIM})")
     parser.add_argument("--blas-threads", type=int, default=1,
                         help="BLAS threads during the run (0: leave alone; default 1)")
+    parser.add_argument("--calibration", choices=("none", "cv"), default="none",
+                        help="calibration of the mixip rows' band (default none)")
     parser.add_argument("--json", type=Path, default=None, help="write every number here")
     args = parser.parse_args(argv)
 
@@ -994,7 +1009,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                  mixip_phase=split(args.mixip_phase) or [],
                  intprim_noise=[float(v) for v in split(args.intprim_noise) or ["16"]],
                  intprim_path=args.intprim_path,
-                 blas_threads=args.blas_threads if args.blas_threads > 0 else None)
+                 blas_threads=args.blas_threads if args.blas_threads > 0 else None,
+                 calibration=None if args.calibration == "none" else args.calibration)
     print(format_report(result))
     if args.json is not None:
         args.json.write_text(json.dumps(_jsonable(result), indent=1))

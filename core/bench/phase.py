@@ -2,9 +2,9 @@
 
 Estimators: ``known`` (the oracle: the true phase is passed with every reading),
 ``particle``, ``dtw``, ``bip`` (a Gaussian sum of five velocity hypotheses), ``bip`` with
-one hypothesis (``n_velocities=1``) and ``ensemble``, each with its default parameters
-otherwise: the filters'
-velocity prior is learned from the training demonstrations' lengths. Each held-out
+one hypothesis (``n_velocities=1``), ``ensemble`` and ``velocity-grid``, each with its
+default parameters otherwise: the filters' velocity prior is learned from the training
+demonstrations' lengths. Each held-out
 movement of the observed
 agent is streamed through ``session.step`` reading by reading; after 30 %, 50 % and 80 %
 of it the controlled agent's whole trajectory is predicted at the true phases and scored
@@ -45,7 +45,7 @@ FRACTIONS = (0.3, 0.5, 0.8)
 ESTIMATORS: dict[str, tuple[str, dict[str, Any] | None]] = {
     "known": ("known", None), "particle": ("particle", None), "dtw": ("dtw", None),
     "bip": ("bip", None), "bip-g1": ("bip", {"n_velocities": 1}),
-    "ensemble": ("ensemble", None)}
+    "ensemble": ("ensemble", None), "velocity-grid": ("velocity-grid", None)}
 _LOST = 0.2
 _OBSERVED = slice(0, 6)
 _CONTROLLED = slice(6, 12)
@@ -215,6 +215,7 @@ def _update_rows(models: dict[str, InteractionPrimitives], readings: np.ndarray,
     rows.append(timed("bip", "bip (one EKF) update", "<= 100 us", n_velocities=1))
     for n in (50, 100) if quick else (50, 100, 200):
         rows.append(timed("ensemble", f"ensemble update, {n} members", n_members=n))
+    rows.append(timed("velocity-grid", "velocity-grid update, 24 velocities (default)"))
     return rows
 
 
