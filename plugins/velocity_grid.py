@@ -110,9 +110,11 @@ class GridPrior:
         Its velocity moments (and covariances ``c_k`` with the weights).
     n_velocities : int
         ``G``: the first grid is ``G`` velocities evenly spaced over ``[min_speed *
-        slowest, max_speed * fastest]`` (:meth:`VelocityPrior.bounds`); a fixed prior
-        (``slowest == fastest``) spans its mean +/- 3 std instead.
+        slowest, max_speed * fastest]`` (:meth:`VelocityPrior.bounds`); without
+        ``demo_velocities`` (a fixed prior) it spans the mean +/- 3 std instead, at
+        least a quarter of the mean.
     demo_velocities : ndarray, shape (n_demos,), optional
+        The demonstrated velocities (``None``: the Gaussian of ``velocity``).
     responsibilities : ndarray, shape (n_demos, K), optional
         ``r_ik`` of the demonstrations (default all 1).
     min_speed, max_speed, bandwidth : float
@@ -134,7 +136,7 @@ class GridPrior:
                  max_speed: float = 1.1, bandwidth: float = 1.0) -> None:
         k, m = prior.means.shape
         self.n_components, self.n_velocities = k, n_velocities
-        if velocity.fastest > velocity.slowest:
+        if demo_velocities is not None:
             low, high = velocity.bounds(min_speed, max_speed)
         else:
             centre, spread = velocity.reference, 3.0 * velocity.spread
@@ -161,8 +163,9 @@ class GridPrior:
         self._means = prior.means
         self.covs = prior.covs
         self._gains = np.zeros((k, m))
-        if velocity.cross is not None:
-            self._gains = velocity.cross / velocity.variances[:, None]         # c_k / s_k^2
+        if velocity.cross is not None:                                     # c_k / s_k^2
+            var = velocity.variances[:, None]
+            self._gains = np.divide(velocity.cross, var, out=np.zeros((k, m)), where=var > 0)
             self.covs = self.covs - velocity.cross[:, :, None] * self._gains[:, None, :]
         self._log_norm = np.array([logsumexp(self._log_density(c, self.velocities))
                                    + math.log(spacing) for c in range(k)])

@@ -244,3 +244,17 @@ def test_registered_and_saved(tmp_path, data):
         out_a, out_b = a.step(row), b.step(row)
     assert out_b.phase == out_a.phase
     np.testing.assert_array_equal(out_b.command, out_a.command)
+
+
+def test_demonstrations_of_one_length(data):
+    """Equal lengths: no velocity spread to learn; the grid spans +/- 10 % and still works."""
+    trajs = [t[:100] for t in data.trajectories[:30]]
+    demos = mixip.DemonstrationSet(trajs, data.demonstrations().agents)
+    model = mixip.InteractionPrimitives(observed="leader", n_basis=10,
+                                        phase="velocity-grid").fit(demos)
+    tracker = model.backends_["phase"][1].start(model)
+    v = 1.0 / 99.0
+    np.testing.assert_allclose(tracker.velocities[[0, -1]], [0.9 * v, 1.1 * v])
+    for row in trajs[0][:80, :6]:
+        est = tracker.update(row)
+    assert np.isfinite(est.phase) and abs(est.phase - 79 / 99) < 0.05
