@@ -11,8 +11,10 @@ trajectory (rows ``n_obs .. end``, predicted at their true phases):
 * mean absolute phase error of the last reading (methods that estimate the phase);
 * coverage of the 95 % band: the fraction of the true remaining controlled samples inside
   ``mean +/- 1.96 sqrt(var + noise)`` per DOF, where ``var`` is the method's posterior
-  variance and ``noise`` the observation noise variance fitted on the training set (the
-  mean squared residual of each library's own basis fit of the observed DOFs);
+  variance and ``noise`` the noise variance of readings fitted on the training set: the
+  mean squared residual of each library's own basis fit of the observed DOFs, and for
+  mixip the noise its own band adds, ``model.reading_noise_`` (its basis fit's residual of
+  each controlled DOF);
 * median wall time of one per-reading update in microseconds, over every streamed reading;
 * the ratios of RMSE and time to mixip with the true phase.
 
@@ -303,8 +305,9 @@ class Method:
         Row label of the table.
     library : str
     estimates_phase : bool
-    noise : float
-        Observation noise variance used for the coverage band.
+    noise : float or ndarray of shape (Q,)
+        Noise variance of readings used for the coverage band (per controlled DOF for
+        mixip).
     notes : dict
         Choices made while fitting (reported in the JSON).
     """
@@ -341,7 +344,7 @@ class MixipKnown(Method):
         self.p = bset.n_observed
         self.model = mixip.InteractionPrimitives(observed=bset.observed, n_basis=N_BASIS,
                                                  calibration=self.calibration).fit(bset.train)
-        self.noise = float(self.model.observation_noise_)
+        self.noise = self.model.reading_noise_
 
     def run(self, traj: np.ndarray, truth: np.ndarray, stops: Sequence[int]) -> DemoRun:
         """Time ``session.step(reading, phase=truth)``; predict with ``model.predict``."""
@@ -383,7 +386,7 @@ class MixipEstimated(Method):
                                                  phase=self.estimator,
                                                  calibration=self.calibration,
                                                  random_state=0).fit(bset.train)
-        self.noise = float(self.model.observation_noise_)
+        self.noise = self.model.reading_noise_
 
     def run(self, traj: np.ndarray, truth: np.ndarray, stops: Sequence[int]) -> DemoRun:
         """Time ``session.step(reading)``; predict with ``session.predict(at=truth)``."""
@@ -681,7 +684,7 @@ class DenseKnown(Method):
 
 
 # ------------------------------------------------------------------------ scoring
-def _score(traj: np.ndarray, stops: Sequence[int], res: DemoRun, noise: float, p: int,
+def _score(traj: np.ndarray, stops: Sequence[int], res: DemoRun, noise: float | np.ndarray, p: int,
            truth: np.ndarray) -> dict[str, list[float]]:
     """RMSE, coverage and phase error of one demonstration at each stop."""
     rmse, cover, phase_err = [], [], []
@@ -761,7 +764,7 @@ def _run_set(bset: BenchSet, methods: list[Method], say: Callable[[str], None]
     for m in methods:
         rows[m.key] = {"label": m.label, "library": m.library,
                        "estimates_phase": m.estimates_phase, "fit_s": fit_s[m.key],
-                       "noise": m.noise, "notes": m.notes,
+                       "noise": np.asarray(m.noise).tolist(), "notes": m.notes,
                        **_summarise(scores[m.key], steps[m.key], halted[m.key])}
     ref = rows[REFERENCE]
     for row in rows.values():

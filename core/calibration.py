@@ -14,8 +14,12 @@ agent's movement, with the model's own phase estimator (the true phases when it 
 those of the session's predictions), and scored on the readings still to come. For each
 anchor ``a`` and controlled DOF ``d``, the scale ``s[a, d] >= 0.1`` is the smallest factor of the
 posterior variance ``v`` for which the 95 % band of readings, ``mean -/+ 1.96 sqrt(s v +
-alpha)`` (:meth:`~mixip.Prediction.band`), holds 95 % of the held-out truth (found by bisection:
-the coverage grows with ``s``). Online, the scale at the last observed phase is
+r_d)`` (:meth:`~mixip.Prediction.band`, ``r_d`` the DOF's reading noise
+``reading_noise_``, the weight fit's residual), holds 95 % of the held-out truth (found by
+bisection: the coverage grows with ``s``). The reading noise is the fit's residual, not the
+``alpha`` the cross-validation may scale up for conditioning: with the scaled ``alpha``
+(up to 32 times the residual) the noise alone could hold more than 98 % of the truth, and
+no scale of ``v`` could narrow the band. Online, the scale at the last observed phase is
 interpolated linearly between anchors, and the controlled weights' covariance is scaled
 per DOF, ``S -> D S D`` with ``D = diag(sqrt(s_d))`` over each DOF's ``N`` weights: the
 mean is unchanged, and samples, bands and commands widen (or narrow) together. A scale
@@ -150,20 +154,20 @@ def cross_validated_calibration(model: InteractionPrimitives, demos: Demonstrati
         for a in range(len(ANCHORS)):
             errors[a] += fold_errors[a]
             variances[a] += fold_variances[a]
-    alpha = float(np.mean(noise))
+    alpha = np.mean(noise, axis=0)                                         # (Q,)
     q = model.n_controlled_dofs
     scales = np.ones((len(ANCHORS), q))
     for a in range(len(ANCHORS)):
         err = np.concatenate(errors[a], axis=0)
         var = np.concatenate(variances[a], axis=0)
-        scales[a] = [_coverage_scale(err[:, d], var[:, d], alpha) for d in range(q)]
+        scales[a] = [_coverage_scale(err[:, d], var[:, d], float(alpha[d])) for d in range(q)]
     return Calibration(np.array(ANCHORS), scales)
 
 
 def _fold(f: int, folds: int, params: dict, demos: DemonstrationSet,
           labels: np.ndarray | None, train: np.ndarray, held: np.ndarray
-          ) -> tuple[float, list[list[np.ndarray]], list[list[np.ndarray]]]:
-    """Fit without fold ``f``; its noise and its held-out errors and variances per anchor."""
+          ) -> tuple[np.ndarray, list[list[np.ndarray]], list[list[np.ndarray]]]:
+    """Fit without fold ``f``; its reading noise ``(Q,)``, held-out errors and variances."""
     from .model import InteractionPrimitives
 
     try:
@@ -177,7 +181,7 @@ def _fold(f: int, folds: int, params: dict, demos: DemonstrationSet,
     variances: list[list[np.ndarray]] = [[] for _ in ANCHORS]
     for index in held:
         _held_out_errors(sub, demos[int(index)], demos.phases(int(index)), errors, variances)
-    return sub.observation_noise_, errors, variances
+    return sub.reading_noise_, errors, variances
 
 
 def _coverage_scale(err: np.ndarray, var: np.ndarray, alpha: float,

@@ -117,6 +117,12 @@ class InteractionPrimitives:
         The ``rho`` in use.
     residual_var_ : ndarray, shape (n_dofs,)
         Mean squared residual of the weight fit per DOF.
+    reading_noise_ : ndarray, shape (Q,)
+        The noise variance of a controlled DOF's readings about its trajectory, which the
+        band of readings adds to the posterior variance (:meth:`Prediction.band`): the
+        weight fit's residual of each controlled DOF, or ``observation_noise`` where it
+        is given. Not ``observation_noise_``, which the cross-validation may scale for
+        conditioning.
     lengths_ : ndarray of int, shape (n_demos,)
         Number of readings of each training demonstration (phase velocity ``1 /
         (length - 1)``); ``None`` for a model loaded from a file that did not store them.
@@ -456,6 +462,9 @@ class InteractionPrimitives:
          self._ctl_idx) = _dof_indices(agents, self.observed, n_b)
         scale = float(np.mean(np.diagonal(mixture.covariances, axis1=1, axis2=2)))
         self.observation_noise_ = self._noise(residual_var, self.observed_dofs_, scale)
+        self.reading_noise_ = (np.full(self.controlled_dofs_.size, float(self.observation_noise))
+                               if self.observation_noise is not None
+                               else np.asarray(residual_var, dtype=float)[self.controlled_dofs_])
         low_rank = mixture.low_rank
         self._regression = Regression.from_joint(mixture.means, mixture.covariances,
                                                  self._obs_idx, self._ctl_idx, low_rank)
@@ -633,7 +642,7 @@ class InteractionPrimitives:
         mean, cov = self._combined(resp, comp_means, comp_covs)
         names = tuple(self.dof_names_[d] for d in self.controlled_dofs_)
         return Prediction(at_arr, mean, cov, phase, resp, comp_means, comp_covs, w_means,
-                          w_covs, phis, self.observation_noise_, self.prediction, names)
+                          w_covs, phis, self.reading_noise_.copy(), self.prediction, names)
 
     def _calibrated(self, covs: np.ndarray, phase: float, *, repeat: int = 1) -> np.ndarray:
         """``covs`` (``(..., Q r, Q r)``) scaled by ``calibration="cv"`` at ``phase``.

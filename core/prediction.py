@@ -41,8 +41,9 @@ class Prediction:
     weight_covs : ndarray, shape (K, Q * N, Q * N)
     basis_rows : ndarray, shape (n_at, N)
         Basis rows at ``at``.
-    observation_noise : float
-        Observation noise variance of the model; add it to ``cov`` for the spread of readings.
+    observation_noise : ndarray, shape (Q,)
+        Noise variance of each controlled DOF's readings about its trajectory (the model's
+        ``reading_noise_``); add it to the diagonal of ``cov`` for the spread of readings.
     mode : str
         ``"soft"`` (mixture of the conditioned components, moment matched) or ``"hard"``
         (the most probable component only).
@@ -60,7 +61,7 @@ class Prediction:
     weight_means: np.ndarray
     weight_covs: np.ndarray
     basis_rows: np.ndarray
-    observation_noise: float
+    observation_noise: np.ndarray
     mode: str
     dof_names: tuple[str, ...]
 

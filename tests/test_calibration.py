@@ -136,3 +136,22 @@ def test_an_estimated_phase_is_calibrated_on_the_session_predictions(few):
     # the session's own posterior (bip shares it), not conditioning at the estimated phases
     batch = model.predict(traj[:n_obs, :6], at=ph[ahead])
     assert not np.allclose(batch.mean, pred.mean)
+
+
+def test_the_band_adds_the_fit_residual_not_the_scaled_alpha(few):
+    """The cross-validation may scale alpha for conditioning; the band of readings adds the
+    controlled DOFs' own fit residual, so a calibration can narrow it."""
+    train, test = few
+    model = mixip.InteractionPrimitives("leader", n_basis=12, random_state=0).fit(train)
+    controlled = model.residual_var_[model.controlled_dofs_]
+    np.testing.assert_array_equal(model.reading_noise_, controlled)
+    assert model.noise_scale_ > 1.0            # alpha was scaled: the two differ here
+    ph = test.phases(0)
+    pred = model.predict(test[0][:40, :6], ph[:40], at=ph)
+    np.testing.assert_array_equal(pred.observation_noise, controlled)
+    low, high = pred.band()
+    half = 1.959963984540054 * np.sqrt(np.diagonal(pred.cov, axis1=1, axis2=2) + controlled)
+    np.testing.assert_allclose(high - pred.mean, half, rtol=1e-12)
+    np.testing.assert_allclose(pred.mean - low, half, rtol=1e-12)
+    given = mixip.InteractionPrimitives("leader", n_basis=12, observation_noise=3e-4).fit(train)
+    np.testing.assert_array_equal(given.reading_noise_, np.full(6, 3e-4))
