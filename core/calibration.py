@@ -148,13 +148,13 @@ def cross_validated_calibration(model: InteractionPrimitives, demos: Demonstrati
         for f, p, train, held in jobs)
     errors: list[list[np.ndarray]] = [[] for _ in ANCHORS]
     variances: list[list[np.ndarray]] = [[] for _ in ANCHORS]
-    noise = []
-    for fold_noise, fold_errors, fold_variances in results:
-        noise.append(fold_noise)
+    for fold_errors, fold_variances in results:
         for a in range(len(ANCHORS)):
             errors[a] += fold_errors[a]
             variances[a] += fold_variances[a]
-    alpha = np.mean(noise, axis=0)                                         # (Q,)
+    # the noise of the band being calibrated: the model's own reading noise (the folds are
+    # given the model's alpha, so their reading_noise_ would be that alpha)
+    alpha = model.reading_noise_                                           # (Q,)
     q = model.n_controlled_dofs
     scales = np.ones((len(ANCHORS), q))
     for a in range(len(ANCHORS)):
@@ -166,8 +166,8 @@ def cross_validated_calibration(model: InteractionPrimitives, demos: Demonstrati
 
 def _fold(f: int, folds: int, params: dict, demos: DemonstrationSet,
           labels: np.ndarray | None, train: np.ndarray, held: np.ndarray
-          ) -> tuple[np.ndarray, list[list[np.ndarray]], list[list[np.ndarray]]]:
-    """Fit without fold ``f``; its reading noise ``(Q,)``, held-out errors and variances."""
+          ) -> tuple[list[list[np.ndarray]], list[list[np.ndarray]]]:
+    """Fit without fold ``f``; its held-out errors and posterior variances per anchor."""
     from .model import InteractionPrimitives
 
     try:
@@ -181,7 +181,7 @@ def _fold(f: int, folds: int, params: dict, demos: DemonstrationSet,
     variances: list[list[np.ndarray]] = [[] for _ in ANCHORS]
     for index in held:
         _held_out_errors(sub, demos[int(index)], demos.phases(int(index)), errors, variances)
-    return sub.reading_noise_, errors, variances
+    return errors, variances
 
 
 def _coverage_scale(err: np.ndarray, var: np.ndarray, alpha: float,
