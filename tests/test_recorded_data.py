@@ -39,8 +39,8 @@ def test_ur5_files_load_with_their_rest_trimmed(ur5):
 
 def test_ur5_held_out_prediction(ur5):
     """150 training, 25 held-out interactions: the mean well below the prior's error, and the
-    band calibrated by cross-validation near 95 % (measured 86 % and 97 % at 30 and 80 %
-    observed: the calibration's 30 % scale is short of the issue's 90 % there)."""
+    band calibrated by cross-validation near 95 % (measured 89 % and 96 % at 30 and 80 %
+    observed: the calibration's 30 % scale is just short of the issue's 90 % there)."""
     model = mixip.InteractionPrimitives("UR5l", n_basis=15, calibration="cv",
                                         random_state=0).fit(ur5.subset(range(150)))
     scores = score_held_out(model, ur5.subset(range(175, 200)), fractions=(0.3, 0.8))
