@@ -19,16 +19,21 @@ r_d)`` (:meth:`~mixip.Prediction.band`, ``r_d`` the DOF's reading noise
 bisection: the coverage grows with ``s``). The reading noise is the fit's residual, not the
 ``alpha`` the cross-validation may scale up for conditioning: with the scaled ``alpha``
 (up to 32 times the residual) the noise alone could hold more than 98 % of the truth, and
-no scale of ``v`` could narrow the band. Online, the scale at the last observed phase is
-interpolated linearly between anchors, and the controlled weights' covariance is scaled
-per DOF, ``S -> D S D`` with ``D = diag(sqrt(s_d))`` over each DOF's ``N`` weights: the
-mean is unchanged, and samples, bands and commands widen (or narrow) together. A scale
+no scale of ``v`` could narrow the band. Where even ``s = 0.1`` holds more than 95 % (the
+residual, e.g. of a basis that cannot follow every stroke, is wider than the errors of
+the prediction), a factor ``u[a, d]`` in ``[0.1, 1]`` of the reading noise is found the
+same way, and the prediction's ``observation_noise`` is scaled by it. Online, the scales
+at the last observed phase are interpolated linearly between anchors, and the controlled
+weights' covariance is scaled per DOF, ``S -> D S D`` with ``D = diag(sqrt(s_d))`` over
+each DOF's ``N`` weights: the mean is unchanged, and samples, bands and commands widen (or
+narrow) together. A scale
 below one narrows a band that the held-out truth shows to be too wide (the covariance
 regularisation chosen for the mean can leave the posterior conservative).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -58,11 +63,16 @@ class Calibration:
     phases : ndarray, shape (A,)
         Increasing anchor phases in [0, 1].
     scales : ndarray, shape (A, Q)
-        Variance factor (> 0) of each controlled DOF at each anchor.
+        Variance factor (> 0) of each controlled DOF's posterior at each anchor.
+    noise_scales : ndarray, shape (A, Q), optional
+        Factor (> 0) of each controlled DOF's reading noise at each anchor: below one only
+        where the posterior's factor is at its bound and the band still holds more than
+        95 % (``None``: all ones, a calibration saved before these existed).
     """
 
     phases: np.ndarray
     scales: np.ndarray
+    noise_scales: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         a = np.shape(self.phases)
@@ -71,18 +81,33 @@ class Calibration:
                              f"{np.shape(self.scales)} do not match; expected (A,) and (A, Q)")
         if np.any(np.diff(self.phases) <= 0) or not np.all(self.scales > 0.0):
             raise ValueError("calibration phases must increase and scales must be > 0")
+        if self.noise_scales is not None and (
+                np.shape(self.noise_scales) != np.shape(self.scales)
+                or not np.all(self.noise_scales > 0.0)):
+            raise ValueError(f"calibration noise scales of shape "
+                             f"{np.shape(self.noise_scales)}; expected positive factors of "
+                             f"the scales' shape {np.shape(self.scales)}")
+
+    def _interpolated(self, table: np.ndarray, phase: float) -> np.ndarray:
+        if not np.isfinite(phase):
+            return table[0].copy()
+        t = min(max(phase, self.phases[0]), self.phases[-1])
+        i = min(int(np.searchsorted(self.phases, t, side="right")) - 1, len(self.phases) - 2)
+        w = (t - self.phases[i]) / (self.phases[i + 1] - self.phases[i])
+        return (1.0 - w) * table[i] + w * table[i + 1]
 
     def at(self, phase: float) -> np.ndarray:
         """Variance scales ``(Q,)`` after observing up to ``phase`` (``nan``: nothing seen).
 
         Linear between the two anchors around ``phase``, constant beyond the first and last.
         """
-        if not np.isfinite(phase):
-            return self.scales[0].copy()
-        t = min(max(phase, self.phases[0]), self.phases[-1])
-        i = min(int(np.searchsorted(self.phases, t, side="right")) - 1, len(self.phases) - 2)
-        w = (t - self.phases[i]) / (self.phases[i + 1] - self.phases[i])
-        return (1.0 - w) * self.scales[i] + w * self.scales[i + 1]
+        return self._interpolated(self.scales, phase)
+
+    def noise_at(self, phase: float) -> np.ndarray:
+        """Reading-noise factors ``(Q,)`` after observing up to ``phase``, as :meth:`at`."""
+        if self.noise_scales is None:
+            return np.ones(self.scales.shape[1])
+        return self._interpolated(self.noise_scales, phase)
 
 
 def check_calibration(value: object) -> str | None:
@@ -157,11 +182,14 @@ def cross_validated_calibration(model: InteractionPrimitives, demos: Demonstrati
     alpha = model.reading_noise_                                           # (Q,)
     q = model.n_controlled_dofs
     scales = np.ones((len(ANCHORS), q))
+    noise_scales = np.ones((len(ANCHORS), q))
     for a in range(len(ANCHORS)):
         err = np.concatenate(errors[a], axis=0)
         var = np.concatenate(variances[a], axis=0)
-        scales[a] = [_coverage_scale(err[:, d], var[:, d], float(alpha[d])) for d in range(q)]
-    return Calibration(np.array(ANCHORS), scales)
+        for d in range(q):
+            scales[a, d], noise_scales[a, d] = _coverage_scale(err[:, d], var[:, d],
+                                                               float(alpha[d]))
+    return Calibration(np.array(ANCHORS), scales, noise_scales)
 
 
 def _fold(f: int, folds: int, params: dict, demos: DemonstrationSet,
@@ -185,23 +213,33 @@ def _fold(f: int, folds: int, params: dict, demos: DemonstrationSet,
 
 
 def _coverage_scale(err: np.ndarray, var: np.ndarray, alpha: float,
-                    level: float = 0.95) -> float:
-    """Smallest ``s`` in ``[0.1, 2^60]`` with ``mean(|err| <= 1.96 sqrt(s v + a)) >= level``.
+                    level: float = 0.95) -> tuple[float, float]:
+    """Factors ``(s, u)`` of the posterior variance and the reading noise for a 95 % band.
 
-    Bisection on ``log2 s``: the coverage grows with ``s``.
+    ``s`` is the smallest in ``[0.1, 2^60]`` with ``mean(|err| <= 1.96 sqrt(s v + a)) >=
+    level`` (bisection on ``log2 s``: the coverage grows with ``s``), and ``u = 1``. When
+    even ``s = 0.1`` holds more than ``level`` (the reading noise ``a`` alone is wider than
+    the held-out errors), ``s = 0.1`` and ``u`` is the smallest in ``[0.1, 1]`` with
+    ``mean(|err| <= 1.96 sqrt(0.1 v + u a)) >= level``.
     """
-    def covered(s: float) -> float:
-        return float(np.mean(err ** 2 <= _Z95 ** 2 * (s * var + alpha)))
+    def covered(s: float, u: float = 1.0) -> float:
+        return float(np.mean(err ** 2 <= _Z95 ** 2 * (s * var + u * alpha)))
 
+    def smallest(cover: Callable[[float], float], low: float, high: float) -> float:
+        for _ in range(40):                     # log2 of the factor: cover(2^high) >= level
+            mid = 0.5 * (low + high)
+            low, high = (low, mid) if cover(2.0 ** mid) >= level else (mid, high)
+        return float(2.0 ** high)
+
+    s_min = 2.0 ** _LOG2_MIN_SCALE
+    if covered(s_min) >= level:
+        if alpha <= 0.0 or covered(s_min, s_min) >= level:
+            return float(s_min), float(s_min) if alpha > 0.0 else 1.0
+        return float(s_min), smallest(lambda u: covered(s_min, u), _LOG2_MIN_SCALE, 0.0)
     low, high = _LOG2_MIN_SCALE, 0.0                      # log2 of the scale
-    if covered(2.0 ** low) >= level:
-        return float(2.0 ** low)
     while covered(2.0 ** high) < level and high < 60:
         low, high = high, high + 4.0
-    for _ in range(40):
-        mid = 0.5 * (low + high)
-        low, high = (low, mid) if covered(2.0 ** mid) >= level else (mid, high)
-    return float(2.0 ** high)
+    return smallest(covered, low, high), 1.0
 
 
 def _held_out_errors(model: InteractionPrimitives, traj: np.ndarray, phases: np.ndarray,

@@ -641,8 +641,11 @@ class InteractionPrimitives:
         resp = posterior.responsibilities
         mean, cov = self._combined(resp, comp_means, comp_covs)
         names = tuple(self.dof_names_[d] for d in self.controlled_dofs_)
+        noise = self.reading_noise_.copy()
+        if self.calibration_ is not None:
+            noise *= self.calibration_.noise_at(phase)
         return Prediction(at_arr, mean, cov, phase, resp, comp_means, comp_covs, w_means,
-                          w_covs, phis, self.reading_noise_.copy(), self.prediction, names)
+                          w_covs, phis, noise, self.prediction, names)
 
     def _calibrated(self, covs: np.ndarray, phase: float, *, repeat: int = 1) -> np.ndarray:
         """``covs`` (``(..., Q r, Q r)``) scaled by ``calibration="cv"`` at ``phase``.

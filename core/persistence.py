@@ -7,7 +7,8 @@ File layout (schema ``mixip-model`` version 1): an uncompressed ``.npz`` archive
 ``link{l}_means`` and ``link{l}_covariances`` for each link ``l`` and its plan in the
 metadata's ``links``. A mixture with a low-rank form (mixture of PPCA) adds
 ``mixture_noise`` and ``mixture_factors`` (``link{l}_noise``/``link{l}_factors``), and a
-calibrated model ``calibration_phases`` and ``calibration_scales``; ``lengths`` holds the
+calibrated model ``calibration_phases``, ``calibration_scales`` and (files written since
+they exist) ``calibration_noise_scales``; ``lengths`` holds the
 training demonstrations' numbers of readings.
 The metadata holds the agents, the backends (registered name and full parameters), the
 scalar settings, ``observation_noise_``, ``noise_correlation_``, ``rest_tolerance_`` and (optional)
@@ -160,6 +161,8 @@ def save_model(model: InteractionPrimitives, path: str | Path, *,
     if model.calibration_ is not None:
         arrays["calibration_phases"] = model.calibration_.phases
         arrays["calibration_scales"] = model.calibration_.scales
+        if model.calibration_.noise_scales is not None:
+            arrays["calibration_noise_scales"] = model.calibration_.noise_scales
     if len(model.links_) > 1:
         meta["links"] = [[link.observed, list(link.controlled)] for link in model.links_]
         for number, mixture in enumerate(model.link_mixtures_):
@@ -412,7 +415,8 @@ def load_model(path: str | Path) -> InteractionPrimitives:
                           _link_mixtures(path, meta, arrays, links), _lengths(path, arrays))
         if check_calibration(model.calibration) is not None:
             model.calibration_ = Calibration(arrays["calibration_phases"],
-                                             arrays["calibration_scales"])
+                                             arrays["calibration_scales"],
+                                             arrays.get("calibration_noise_scales"))
             if model.calibration_.scales.shape[1] != model.n_controlled_dofs:
                 raise ValueError(f"calibration scales for "
                                  f"{model.calibration_.scales.shape[1]} DOFs, the model "

@@ -80,9 +80,43 @@ def test_coverage_scale_solves_for_the_band():
     rng = np.random.default_rng(0)
     var = rng.uniform(0.5, 2.0, 20000)
     err = rng.standard_normal(20000) * np.sqrt(4.0 * var)
-    assert _coverage_scale(err, var, 0.0) == pytest.approx(4.0, rel=0.05)
-    assert _coverage_scale(0.3 * err, var, 0.0) == pytest.approx(0.36, rel=0.05)  # narrows
-    assert _coverage_scale(0.1 * err, var, 0.0) == pytest.approx(0.1)         # bounded
+    assert _coverage_scale(err, var, 0.0)[0] == pytest.approx(4.0, rel=0.05)
+    assert _coverage_scale(0.3 * err, var, 0.0)[0] == pytest.approx(0.36, rel=0.05)  # narrows
+    assert _coverage_scale(0.1 * err, var, 0.0) == (pytest.approx(0.1), 1.0)    # bounded
+    assert _coverage_scale(err, var, 0.5)[1] == 1.0         # the noise is left alone
+
+
+def test_noise_scale_when_the_noise_alone_is_too_wide():
+    """Errors of N(0, 0.4 r) with a posterior variance of 0.01 r: the posterior's factor is
+    at its bound, and the noise factor u solves 0.1 * 0.01 + u = 0.4."""
+    rng = np.random.default_rng(1)
+    noise = 2e-4
+    var = np.full(40000, 0.01 * noise)
+    err = rng.standard_normal(40000) * np.sqrt(0.4 * noise)
+    s, u = _coverage_scale(err, var, noise)
+    assert s == pytest.approx(0.1)
+    assert u == pytest.approx(0.4 - 0.001, rel=0.03)
+    assert np.mean(err ** 2 <= 1.959963984540054 ** 2 * (s * var + u * noise)) == \
+        pytest.approx(0.95, abs=2e-3)
+
+
+def test_prediction_noise_follows_the_calibration(pair, few):
+    _, calibrated = pair
+    cal = Calibration(calibrated.calibration_.phases, calibrated.calibration_.scales,
+                      np.full_like(calibrated.calibration_.scales, 0.5))
+    test = few[1]
+    ph = test.phases(0)
+    before = calibrated.predict(test[0][:40, :6], ph[:40], at=ph)
+    object.__setattr__(calibrated, "calibration_", cal)
+    try:
+        after = calibrated.predict(test[0][:40, :6], ph[:40], at=ph)
+    finally:
+        object.__setattr__(calibrated, "calibration_", cal.__class__(
+            cal.phases, cal.scales, None))
+    np.testing.assert_allclose(after.observation_noise, 0.5 * calibrated.reading_noise_)
+    np.testing.assert_array_equal(before.cov, after.cov)
+    with pytest.raises(ValueError, match="noise scales of shape"):
+        Calibration(cal.phases, cal.scales, np.ones(3))
 
 
 def test_interpolation_between_anchors():
