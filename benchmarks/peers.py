@@ -13,8 +13,8 @@ trajectory (rows ``n_obs .. end``, predicted at their true phases):
   ``mean +/- 1.96 sqrt(var + noise)`` per DOF, where ``var`` is the method's posterior
   variance and ``noise`` the noise variance of readings fitted on the training set: the
   mean squared residual of each library's own basis fit of the observed DOFs, and for
-  mixip the noise its own band adds, ``model.reading_noise_`` (its basis fit's residual of
-  each controlled DOF);
+  mixip the noise its own band adds, ``Prediction.observation_noise`` (its basis fit's
+  residual of each controlled DOF, scaled where a calibration narrows it);
 * median wall time of one per-reading update in microseconds, over every streamed reading;
 * the ratios of RMSE and time to mixip with the true phase.
 
@@ -260,6 +260,10 @@ class DemoRun:
         Wall time of each per-reading update, in nanoseconds.
     halted : str or None
         Why an online session halted, if it did.
+    noises : list of ndarray, shape (n_controlled,)
+        The reading noise the method's own band adds, per stop (mixip's
+        ``Prediction.observation_noise``, which a calibration may scale); empty: the
+        method's fitted ``noise``.
     """
 
     means: list[np.ndarray] = field(default_factory=list)
@@ -267,6 +271,7 @@ class DemoRun:
     phases: list[float] = field(default_factory=list)
     step_ns: list[int] = field(default_factory=list)
     halted: str | None = None
+    noises: list[np.ndarray] = field(default_factory=list)
 
 
 def _stops(n_steps: int) -> list[int]:
@@ -340,10 +345,14 @@ class MixipKnown(Method):
         self.calibration = calibration
 
     def fit(self, bset: BenchSet) -> None:
-        """Fit ``InteractionPrimitives(n_basis=15, calibration=...)``, defaults otherwise."""
+        """Fit ``InteractionPrimitives(n_basis=15, calibration=..., random_state=0)``.
+
+        The seed only draws the calibration's folds.
+        """
         self.p = bset.n_observed
         self.model = mixip.InteractionPrimitives(observed=bset.observed, n_basis=N_BASIS,
-                                                 calibration=self.calibration).fit(bset.train)
+                                                 calibration=self.calibration,
+                                                 random_state=0).fit(bset.train)
         self.noise = self.model.reading_noise_
 
     def run(self, traj: np.ndarray, truth: np.ndarray, stops: Sequence[int]) -> DemoRun:
@@ -362,6 +371,7 @@ class MixipKnown(Method):
             pred = self.model.predict(obs[:n], phases=truth[:n], at=truth)
             out.means.append(pred.mean[n:])
             out.variances.append(np.diagonal(pred.cov, axis1=1, axis2=2)[n:])
+            out.noises.append(pred.observation_noise)
             out.phases.append(float("nan"))
         return out
 
@@ -405,6 +415,7 @@ class MixipEstimated(Method):
                 pred = session.predict(at=truth)
                 out.means.append(pred.mean[i + 1:])
                 out.variances.append(np.diagonal(pred.cov, axis1=1, axis2=2)[i + 1:])
+                out.noises.append(pred.observation_noise)
                 out.phases.append(float(res.phase))
         return out
 
@@ -692,7 +703,8 @@ def _score(traj: np.ndarray, stops: Sequence[int], res: DemoRun, noise: float | 
         target = traj[n:, p:]
         err = res.means[k] - target
         rmse.append(float(np.sqrt(np.mean(err * err))))
-        sd = np.sqrt(np.clip(res.variances[k], 0.0, None) + noise)
+        band_noise = res.noises[k] if res.noises else noise
+        sd = np.sqrt(np.clip(res.variances[k], 0.0, None) + band_noise)
         cover.append(float(np.mean(np.abs(err) <= Z95 * sd)))
         phase_err.append(abs(res.phases[k] - truth[n - 1]))
     return {"rmse": rmse, "coverage": cover, "phase_error": phase_err}
