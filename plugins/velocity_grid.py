@@ -207,6 +207,8 @@ class VelocityGridTracker:
 
     Attributes
     ----------
+    prior : GridPrior
+        What every hypothesis starts from (the first grid, the masses).
     velocities : ndarray, shape (H,)
         Velocity of each live hypothesis, grouped by component in order.
     log_weights : ndarray, shape (H,)
@@ -225,7 +227,7 @@ class VelocityGridTracker:
     def __init__(self, model: Any, start: GridPrior, prune: float | None, refine: bool,
                  share_posterior: bool) -> None:
         self.model = model
-        self._start = start
+        self.prior = start
         self._prune = prune
         self._refine = refine
         self._share = share_posterior
@@ -237,7 +239,7 @@ class VelocityGridTracker:
 
     def reset(self) -> None:
         """Back to the prior."""
-        s, g = self._start, self._start.n_velocities
+        s, g = self.prior, self.prior.n_velocities
         parts = [s.hypotheses(c, s.velocities) for c in range(self._k)]
         self.velocities = np.tile(s.velocities, self._k)
         self.log_weights = np.concatenate([lw for lw, _ in parts])
@@ -345,20 +347,20 @@ class VelocityGridTracker:
 
     def _refine_component(self, c: int) -> None:
         """A finer grid for component ``c`` when its mass spans at most half of its grid."""
-        g = self._start.n_velocities
+        g = self.prior.n_velocities
         own = np.flatnonzero(self.component == c)
         lw = self.log_weights[own]
         if lw.max() < self.log_weights.max() - LIVE_NATS:     # a component without mass
             return
         live = self.velocities[own][lw >= lw.max() - LIVE_NATS]
         spacing = self._spacings[c]
-        low = max(float(live.min()) - spacing, self._start.low)
-        high = min(float(live.max()) + spacing, self._start.high)
+        low = max(float(live.min()) - spacing, self.prior.low)
+        high = min(float(live.max()) + spacing, self.prior.high)
         if g < 2 or high - low > spacing * (g - 1) / 2.0 or \
                 spacing < FINEST_SPACING * float(live.mean()):
             return
         velocities = np.linspace(low, high, g)
-        log_w, means = self._start.hypotheses(c, velocities)
+        log_w, means = self.prior.hypotheses(c, velocities)
         rows = np.asarray(self._rows)
         steps = np.arange(rows.shape[0], dtype=float)
         new_means = np.empty_like(means)
@@ -367,7 +369,7 @@ class VelocityGridTracker:
         for j, v in enumerate(velocities):
             phis = basis(np.minimum(steps * v, 1.0))
             w_phis, w_rows, log_jacobian = whiten(phis, rows, self._rho)
-            post = BlockPosterior(means[j][None], self._start.covs[c][None], np.zeros(1),
+            post = BlockPosterior(means[j][None], self.prior.covs[c][None], np.zeros(1),
                                   self._p).condition_batch(w_phis, w_rows, self._alpha)
             new_means[j], new_covs[j] = post.means[0], post.covs[0]
             log_w[j] += post.log_weights[0] + log_jacobian

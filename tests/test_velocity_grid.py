@@ -35,7 +35,7 @@ def correlated(data):
 
 def _expected(tracker, model, rows):
     """Each hypothesis's exact posterior and log weight, recomputed in one batch per filter."""
-    start = tracker._start
+    start = tracker.prior
     fitted = model.fitted_
     steps = np.arange(rows.shape[0], dtype=float)
     means, covs, log_w = [], [], []
@@ -75,7 +75,7 @@ def test_refined_grids_are_exact_too(data, correlated):
         tracker.update(row)
     assert tracker.n_refinements >= 1
     spacing = np.diff(tracker.velocities)
-    assert spacing.max() <= np.diff(tracker._start.velocities)[0] / 2      # finer than the first
+    assert spacing.max() <= np.diff(tracker.prior.velocities)[0] / 2      # finer than the first
     means, covs, log_w = _expected(tracker, correlated, rows[:150])
     np.testing.assert_allclose(tracker.means, means, rtol=0, atol=1e-9)
     np.testing.assert_allclose(tracker.log_weights, log_w, rtol=1e-10, atol=1e-7)
@@ -206,7 +206,7 @@ def test_pruning_changes_nothing_visible(data, model):
 
 
 def test_fixed_prior_without_lengths(model):
-    start = VelocityGrid(expected_length=120.0, n_velocities=5).start(model)._start
+    start = VelocityGrid(expected_length=120.0, n_velocities=5).start(model).prior
     v0 = 1.0 / 119.0
     # mean +/- 3 std (spread 0.3), at least a quarter of the mean
     np.testing.assert_allclose(start.velocities, np.linspace(0.25 * v0, 1.9 * v0, 5))
