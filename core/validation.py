@@ -13,6 +13,9 @@ __all__ = [
     "check_positive_float",
     "check_range",
     "check_phase",
+    "check_reading",
+    "check_rows",
+    "check_given_phases",
     "as_generator",
 ]
 
@@ -100,6 +103,39 @@ def check_range(value: Any, name: str, low: float, high: float = np.inf, *,
         raise ValueError(f"{name} must be a finite number in {bracket}{low}, {high}], "
                          f"got {value!r}")
     return float(value)
+
+
+def check_reading(reading: Any, n_dofs: int) -> np.ndarray:
+    """One reading of the observed agent as a float array of shape ``(n_dofs,)``, finite.
+
+    The phase estimators' check of ``tracker.update(reading)``.
+    """
+    z = np.asarray(reading, dtype=float)
+    if z.shape != (n_dofs,):
+        raise ValueError(f"expected a reading of shape ({n_dofs},), got {z.shape}")
+    if not np.all(np.isfinite(z)):
+        raise ValueError("reading contains NaN or inf")
+    return z
+
+
+def check_rows(rows: Any, n_dofs: int) -> np.ndarray:
+    """A prefix of readings as a float array of shape ``(n_steps, n_dofs)``.
+
+    The phase estimators' check of ``tracker.batch(rows, phases)``.
+    """
+    out = np.asarray(rows, dtype=float)
+    if out.ndim != 2 or out.shape[1] != n_dofs:
+        raise ValueError(f"expected observed rows of shape (n_steps, {n_dofs}), got "
+                         f"{out.shape}")
+    return out
+
+
+def check_given_phases(phases: Any, n_rows: int) -> np.ndarray:
+    """The given phases of a prefix, clamped to [0, 1], shape ``(n_rows,)``."""
+    out = np.clip(np.asarray(phases, dtype=float), 0.0, 1.0)
+    if out.shape != (n_rows,):
+        raise ValueError(f"expected {n_rows} phases (one per observed row), got {out.shape}")
+    return out
 
 
 def check_phase(value: Any, name: str = "phase") -> float:

@@ -94,7 +94,15 @@ from mixip.gaussian import (
     logsumexp,
 )
 from mixip.interfaces import PhaseEstimate, as_fitted
-from mixip.validation import as_generator, check_int, check_positive_float, check_range
+from mixip.validation import (
+    as_generator,
+    check_given_phases,
+    check_int,
+    check_positive_float,
+    check_range,
+    check_reading,
+    check_rows,
+)
 
 __all__ = ["JointEKF", "JointEnsemble", "JointPhaseTracker", "BayesianIP", "EnsembleBIP",
            "VelocityPrior", "demonstrated_velocity_prior", "fixed_velocity_prior",
@@ -773,21 +781,12 @@ class JointPhaseTracker:
             A reading of the wrong shape or with NaN/inf, or an innovation covariance that
             is not positive definite.
         """
-        z = self._reading(reading)
+        z = check_reading(reading, self.filter.n_dofs)
         if self._started:
             self.filter.predict()
         self._started = True
         self.filter.update(z)
         return self._estimate()
-
-    def _reading(self, reading: np.ndarray) -> np.ndarray:
-        z = np.asarray(reading, dtype=float)
-        p = self.filter.n_dofs
-        if z.shape != (p,):
-            raise ValueError(f"expected a reading of shape ({p},), got {z.shape}")
-        if not np.all(np.isfinite(z)):
-            raise ValueError("reading contains NaN or inf")
-        return z
 
     def _estimate(self) -> PhaseEstimate:
         tau, var, vel = self.filter.phase_moments()
@@ -837,20 +836,13 @@ class JointPhaseTracker:
         each row with its phase observed exactly (:meth:`JointEKF.observe_phase`), so that
         later :meth:`update` calls continue from the prefix.
         """
-        p = self.model.n_observed_dofs
-        rows = np.asarray(observed_rows, dtype=float)
-        if rows.ndim != 2 or rows.shape[1] != p:
-            raise ValueError(f"expected observed rows of shape (n_steps, {p}), got "
-                             f"{rows.shape}")
+        rows = check_rows(observed_rows, self.model.n_observed_dofs)
         self.reset()
         if phases is None:
             return np.array([self.update(row).phase for row in rows], dtype=float)
-        given = np.clip(np.asarray(phases, dtype=float), 0.0, 1.0)
-        if given.shape != (rows.shape[0],):
-            raise ValueError(f"expected {rows.shape[0]} phases (one per observed row), got "
-                             f"{given.shape}")
+        given = check_given_phases(phases, rows.shape[0])
         for row, tau in zip(rows, given, strict=True):
-            z = self._reading(row)
+            z = check_reading(row, self.filter.n_dofs)
             if self._started:
                 self.filter.predict()
             self._started = True

@@ -66,7 +66,13 @@ import numpy as np
 from mixip.gaussian import LOG_2PI, BlockPosterior, logsumexp
 from mixip.hookspecs import hookimpl
 from mixip.interfaces import PhaseEstimate, as_fitted
-from mixip.validation import check_int, check_phase, check_range
+from mixip.validation import (
+    check_given_phases,
+    check_int,
+    check_phase,
+    check_range,
+    check_rows,
+)
 
 from .bayesian_ip import (
     DEFAULT_EXPECTED_LENGTH,
@@ -258,21 +264,6 @@ def _entry_indices(p: int, n_b: int) -> tuple[np.ndarray, ...]:
     return row, col, forward, backward, entry.ravel(), entry[range(p), range(p)]
 
 
-def _readings(model: Any, rows: np.ndarray) -> np.ndarray:
-    rows = np.asarray(rows, dtype=float)
-    p = model.n_observed_dofs
-    if rows.ndim != 2 or rows.shape[1] != p:
-        raise ValueError(f"expected observed rows of shape (n_steps, {p}), got {rows.shape}")
-    return rows
-
-
-def _given_phases(phases: np.ndarray, n_rows: int) -> np.ndarray:
-    out = np.clip(np.asarray(phases, dtype=float), 0.0, 1.0)
-    if out.shape != (n_rows,):
-        raise ValueError(f"expected {n_rows} phases (one per observed row), got {out.shape}")
-    return out
-
-
 def _check_choice(value: Any, name: str, choices: tuple[str, ...]) -> str:
     if value not in choices:
         raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
@@ -404,10 +395,10 @@ class ParticlePhaseTracker:
         With ``phases`` given they are returned (clamped) and the filter restarts around
         the last of them, so that later :meth:`update` calls continue from there.
         """
-        rows = _readings(self.model, observed_rows)
+        rows = check_rows(observed_rows, self.model.n_observed_dofs)
         self.reset()
         if phases is not None:
-            given = _given_phases(phases, rows.shape[0])
+            given = check_given_phases(phases, rows.shape[0])
             if given.size:
                 v = self._initial_velocity
                 if given.size > 1:
@@ -609,12 +600,12 @@ class DTWPhaseTracker:
         (clamped) and the alignments are fed the rows. Either way the tracker's own
         posterior is conditioned on the rows at those phases, so later updates continue.
         """
-        rows = _readings(self.model, observed_rows)
+        rows = check_rows(observed_rows, self.model.n_observed_dofs)
         self.reset()
         prior = self.model.observed_prior
         alpha = self.model.observation_noise
         if phases is not None:
-            given = _given_phases(phases, rows.shape[0])
+            given = check_given_phases(phases, rows.shape[0])
             for row in rows:
                 for dtw in self.dtws:
                     dtw.update(row)

@@ -61,7 +61,14 @@ import numpy as np
 from mixip.gaussian import LOG_2PI, BlockPosterior, logsumexp
 from mixip.interfaces import PhaseEstimate, as_fitted
 from mixip.noise import whiten
-from mixip.validation import check_int, check_positive_float, check_range
+from mixip.validation import (
+    check_given_phases,
+    check_int,
+    check_positive_float,
+    check_range,
+    check_reading,
+    check_rows,
+)
 
 from .bayesian_ip import (
     DEFAULT_EXPECTED_LENGTH,
@@ -252,14 +259,6 @@ class VelocityGridTracker:
         self.n_readings = 0
         self.n_refinements = 0
 
-    def _reading(self, reading: np.ndarray) -> np.ndarray:
-        z = np.asarray(reading, dtype=float)
-        if z.shape != (self._p,):
-            raise ValueError(f"expected a reading of shape ({self._p},), got {z.shape}")
-        if not np.all(np.isfinite(z)):
-            raise ValueError("reading contains NaN or inf")
-        return z
-
     def update(self, reading: np.ndarray, *, phase: float | None = None,
                t: float | None = None, posterior: BlockPosterior | None = None
                ) -> PhaseEstimate:
@@ -284,7 +283,7 @@ class VelocityGridTracker:
             A reading of the wrong shape or with NaN/inf, or an innovation covariance that
             is not positive definite.
         """
-        z = self._reading(reading)
+        z = check_reading(reading, self._p)
         tau = np.minimum(self.n_readings * self.velocities, 1.0)
         phi = self.model.basis(tau)                                     # (H, N)
         self.n_readings += 1
@@ -416,15 +415,8 @@ class VelocityGridTracker:
         prefix. Without ``phases`` the result is the smoothed phase of each row,
         ``E[min(t v, 1) | all rows]``; with them, they are returned clamped to [0, 1].
         """
-        rows = np.asarray(observed_rows, dtype=float)
-        if rows.ndim != 2 or rows.shape[1] != self._p:
-            raise ValueError(f"expected observed rows of shape (n_steps, {self._p}), got "
-                             f"{rows.shape}")
-        given = None
-        if phases is not None:
-            given = np.clip(np.asarray(phases, dtype=float), 0.0, 1.0)
-            if given.shape != (rows.shape[0],):
-                raise ValueError(f"expected {rows.shape[0]} phases, got {given.shape}")
+        rows = check_rows(observed_rows, self._p)
+        given = None if phases is None else check_given_phases(phases, rows.shape[0])
         self.reset()
         for row in rows:
             self.update(row)
