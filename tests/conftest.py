@@ -1,4 +1,9 @@
+import contextlib
+import importlib.util
 import sys
+from collections.abc import Iterator
+from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import pytest
@@ -20,6 +25,25 @@ def fitted(handover):
     """A model fitted on the first 40 demonstrations."""
     return mixip.InteractionPrimitives(observed="leader", n_basis=10).fit(
         handover.subset(range(40)))
+
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+@contextlib.contextmanager
+def benchmark_script(name: str) -> Iterator[ModuleType]:
+    """``benchmarks/<name>.py`` imported as a module, registered under its name meanwhile.
+
+    (Its dataclasses look their module up in ``sys.modules``.)
+    """
+    spec = importlib.util.spec_from_file_location(f"mixip_bench_{name}", BENCHMARKS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    try:
+        spec.loader.exec_module(module)
+        yield module
+    finally:
+        sys.modules.pop(spec.name, None)
 
 
 def random_spd(rng: np.random.Generator, dim: int, scale: float = 1.0) -> np.ndarray:

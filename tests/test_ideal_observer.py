@@ -1,26 +1,18 @@
 """benchmarks/ideal_observer.py: the generator's own posterior, checked against the generator."""
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import benchmark_script
 
 from mixip.family import FAMILY, _movement_clock, reaching_pair
-
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "ideal_observer.py"
 
 
 @pytest.fixture(scope="module")
 def ideal():
-    spec = importlib.util.spec_from_file_location("mixip_bench_ideal", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    yield module
-    sys.modules.pop(spec.name, None)
+    with benchmark_script("ideal_observer") as module:
+        yield module
 
 
 def test_clock_enumeration_is_the_generators(ideal):

@@ -1,25 +1,18 @@
 """Smoke test of benchmarks/peers.py: a quick run on one small family member."""
 
-import importlib.util
 import json
 import math
-import sys
-from pathlib import Path
 
 import pytest
+from conftest import benchmark_script
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "peers.py"
 MIXIP_ROWS = ("mixip-known", "mixip-bip")
 
 
 @pytest.fixture(scope="module")
 def peers():
-    spec = importlib.util.spec_from_file_location("mixip_bench_peers", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module          # dataclasses look the module up by name
-    spec.loader.exec_module(module)
-    yield module
-    sys.modules.pop(spec.name, None)
+    with benchmark_script("peers") as module:
+        yield module
 
 
 @pytest.fixture(scope="module")

@@ -1,23 +1,15 @@
 """Smoke test of benchmarks/runtime.py: each measurement on a few packets and faults."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
+from conftest import benchmark_script
 
 pytest.importorskip("mcap", reason="mcap is not installed (pip install 'mixip[sensors]')")
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "runtime.py"
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("mixip_bench_runtime", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    yield module
-    sys.modules.pop(spec.name, None)
+    with benchmark_script("runtime") as module:
+        yield module
 
 
 @pytest.mark.parametrize("fmt", ["binary", "json"])
