@@ -315,6 +315,13 @@ class JointEKF:
         self.log_weights = self.log_weights + loglik
         return loglik
 
+    def keep(self, mask: np.ndarray) -> None:
+        """Keep only the filter components where ``mask`` (bool, ``(K,)``) is True."""
+        self.means, self.covs = self.means[mask], self.covs[mask]
+        self.log_weights = self.log_weights[mask]
+        if self._previous is not None:
+            self._previous = self._previous[mask]
+
     def observe_phase(self, phase: float) -> None:
         """Condition on an exact observation of the phase (zero noise).
 
@@ -707,6 +714,10 @@ def merge_hypotheses(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarra
     bounds = np.searchsorted(component, np.arange(n_components + 1))
     for c in range(n_components):
         own = slice(int(bounds[c]), int(bounds[c + 1]))                 # views, not copies
+        if own.stop - own.start == 1:                                   # one: itself
+            out_means[c], out_covs[c], out_log_w[c] = means[own.start], covs[own.start], \
+                log_weights[own.start]
+            continue
         lw = log_weights[own]
         out_log_w[c] = logsumexp(lw)
         w = np.exp(lw - out_log_w[c])                                   # (G,)
@@ -734,25 +745,53 @@ class JointPhaseTracker:
     n_hypotheses : int
         Filter components per mixture component (:func:`velocity_hypotheses`), adjacent:
         filter component ``k G + g`` is hypothesis ``g`` of mixture component ``k``.
+    prune : float or None
+        After each reading, hypotheses whose log weight is more than ``prune`` nats below
+        the best are dropped (a :class:`JointEKF` only; each mixture component keeps its
+        best one). ``None`` keeps all.
 
     Attributes
     ----------
     filter : JointEKF or JointEnsemble
         The joint filter, inspectable between readings.
+    component : ndarray of int, shape (H,)
+        The mixture component of each of the filter's live components.
     """
 
     def __init__(self, model: Any, make_filter: Callable[[], JointEKF | JointEnsemble],
-                 n_hypotheses: int = 1, *, share_posterior: bool = True) -> None:
+                 n_hypotheses: int = 1, *, share_posterior: bool = True,
+                 prune: float | None = None) -> None:
         self.model = model
         self._make_filter = make_filter
         self._n_hypotheses = n_hypotheses
         self._share = share_posterior
+        self._prune = prune
         self.reset()
 
     def reset(self) -> None:
         """Back to the prior (an ensemble is drawn again; its generator continues)."""
         self.filter = self._make_filter()
+        self._n_components = self.filter.log_weights.size // self._n_hypotheses
+        self.component = np.repeat(np.arange(self._n_components), self._n_hypotheses)
         self._started = False
+
+    def _drop_unlikely(self) -> None:
+        """Drop the hypotheses ``prune`` nats below the best; a component keeps its best."""
+        lw = self.filter.log_weights
+        keep = lw >= lw.max() - self._prune
+        if keep.all():
+            return
+        for c in np.unique(self.component[~keep]):
+            own = np.flatnonzero(self.component == c)
+            keep[own[np.argmax(lw[own])]] = True
+        if not keep.all():
+            self.filter.keep(keep)
+            self.component = self.component[keep]
+
+    def _analyse(self, z: np.ndarray) -> None:
+        self.filter.update(z)
+        if self._prune is not None and self._n_hypotheses > 1:
+            self._drop_unlikely()
 
     def update(self, reading: np.ndarray, *, phase: float | None = None,
                t: float | None = None, posterior: BlockPosterior | None = None
@@ -785,7 +824,7 @@ class JointPhaseTracker:
         if self._started:
             self.filter.predict()
         self._started = True
-        self.filter.update(z)
+        self._analyse(z)
         return self._estimate()
 
     def _estimate(self) -> PhaseEstimate:
@@ -798,9 +837,10 @@ class JointPhaseTracker:
         if self._n_hypotheses == 1:
             per_component = tau.copy()
         else:                                   # weighted over each component's hypotheses
-            groups = resp.reshape(-1, self._n_hypotheses)           # (K, G)
-            per_component = np.sum(groups * tau.reshape(groups.shape), axis=1) / np.maximum(
-                groups.sum(axis=1), np.finfo(float).tiny)
+            k = self._n_components
+            mass = np.bincount(self.component, weights=resp, minlength=k)
+            per_component = np.bincount(self.component, weights=resp * tau, minlength=k) \
+                / np.maximum(mass, np.finfo(float).tiny)
         return PhaseEstimate(min(max(phase, 0.0), 1.0), float(np.sqrt(spread)),
                              float(resp @ vel), per_component,
                              self.weights_posterior() if self._share else None)
@@ -823,11 +863,9 @@ class JointPhaseTracker:
             covs = 0.5 * (covs + covs.transpose(0, 2, 1))
         log_w = np.asarray(f.log_weights, dtype=float)
         p = self.model.n_observed_dofs
-        g = self._n_hypotheses
-        if g == 1:
+        if self._n_hypotheses == 1:
             return BlockPosterior(means, covs, log_w, p)
-        k = means.shape[0] // g
-        return merge_hypotheses(means, covs, log_w, np.repeat(np.arange(k), g), k, p)
+        return merge_hypotheses(means, covs, log_w, self.component, self._n_components, p)
 
     def batch(self, observed_rows: np.ndarray, phases: np.ndarray | None) -> np.ndarray:
         """Phases of a whole prefix, shape ``(n_steps,)``, from a fresh filter.
@@ -847,7 +885,7 @@ class JointPhaseTracker:
                 self.filter.predict()
             self._started = True
             self.filter.observe_phase(float(tau))
-            self.filter.update(z)
+            self._analyse(z)
         return given
 
 
@@ -982,6 +1020,13 @@ class BayesianIP(_JointEstimator):
         true-phase oracle to +8 / +9 / +7 %, and on the UR5 reaches from +54 / +71 / +66 %
         to +43 / +61 / +48 % (``n_velocities=5``: from +43 / +44 / +44 % to +30 / +24 /
         +26 %).
+    prune : float or None
+        Velocity hypotheses whose log posterior falls more than ``prune`` nats below the
+        best are dropped (> 0; default 40, a weight below 4e-18 of the best, which changes
+        no merged moment beyond rounding); every mixture component keeps its best one.
+        Once a task is recognised its rivals then cost one filter each, and report that
+        filter's phase and weights as their own (``per_component``: the rival's phase *if*
+        it were the task, at a posterior weight below 4e-18). ``None`` keeps all ``K G``.
     """
 
     def __init__(self, *, expected_length: float | None = None, velocity_spread: float = 0.3,
@@ -989,11 +1034,12 @@ class BayesianIP(_JointEstimator):
                  min_speed: float = 0.5, max_speed: float = 2.0,
                  initial_phase_std: float = 0.02, phase_noise: float = 0.01,
                  velocity_noise: float = 0.005, noise_scale: float = 16.0,
-                 share_posterior: bool = True) -> None:
+                 share_posterior: bool = True, prune: float | None = 40.0) -> None:
         super().__init__(expected_length, velocity_spread, velocity_weights, min_speed,
                          max_speed, initial_phase_std, phase_noise, velocity_noise,
                          noise_scale, share_posterior)
         self.n_velocities = check_int(n_velocities, "n_velocities", minimum=1)
+        self.prune = None if prune is None else check_positive_float(prune, "prune")
 
     def start(self, model: Any) -> JointPhaseTracker:
         """Return a fresh tracker for a :class:`~mixip.interfaces.FittedModel` (or a model)."""
@@ -1007,11 +1053,11 @@ class BayesianIP(_JointEstimator):
         return JointPhaseTracker(model, lambda: JointEKF(
             prior, model.basis, residual * self.noise_scale,
             initial_velocity=(v_means, v_stds), velocity_cross=cross, **options),
-            self.n_velocities, share_posterior=self.share_posterior)
+            self.n_velocities, share_posterior=self.share_posterior, prune=self.prune)
 
     def params(self) -> dict[str, Any]:
         """The constructor parameters (JSON-serialisable)."""
-        return {**super().params(), "n_velocities": self.n_velocities}
+        return {**super().params(), "n_velocities": self.n_velocities, "prune": self.prune}
 
 
 class EnsembleBIP(_JointEstimator):

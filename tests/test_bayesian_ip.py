@@ -208,14 +208,45 @@ def test_mixture_responsibilities_follow_the_task():
         tracker = model.backends_["phase"][1].start(model)
         traj = tasks.trajectories[index]
         estimates = _run(tracker, traj[: len(traj) // 2, :6])
-        lw = tracker.filter.log_weights                 # (K G): G velocity hypotheses each
+        lw = tracker.filter.log_weights                 # the live velocity hypotheses
         resp = np.exp(lw - lw.max())
-        resp = resp.reshape(2, -1).sum(axis=1) / resp.sum()
+        resp = np.bincount(tracker.component, weights=resp, minlength=2) / resp.sum()
         assert np.argmax(resp) == tasks.labels[index]
         assert resp.max() > 0.99
         assert estimates[-1].per_component.shape == (2,)
         true_phase = (len(traj) // 2 - 1) / (len(traj) - 1)
         assert abs(estimates[-1].phase - true_phase) < 0.08
+
+
+def test_pruning_drops_hypotheses_and_changes_nothing_visible():
+    """Hypotheses 40 nats below the best weigh < 4e-18: dropping them is invisible."""
+    tasks = synthetic_handover(40, n_tasks=2, rng=4)
+    model = mixip.InteractionPrimitives(observed="leader", n_basis=10, phase="bip").fit(
+        tasks.demonstrations(range(30)))
+    traj = tasks.trajectories[31][:, :6]
+    pruned = model.backends_["phase"][1].start(model)
+    full = model.with_phase("bip", {"prune": None}).backends_["phase"][1].start(model)
+    sizes = []
+    for row in traj[: 2 * len(traj) // 3]:
+        a, b = pruned.update(row), full.update(row)
+        sizes.append(pruned.filter.log_weights.size)
+        assert a.phase == pytest.approx(b.phase, abs=1e-12)
+        assert a.std == pytest.approx(b.std, abs=1e-12)
+        resp = b.posterior.responsibilities
+        np.testing.assert_allclose(a.posterior.responsibilities, resp, rtol=0, atol=1e-12)
+        # a component of weight < 1e-12 is now its best hypothesis alone; the others agree
+        alive = resp > 1e-12
+        np.testing.assert_allclose(a.per_component[alive], b.per_component[alive], rtol=0,
+                                   atol=1e-12)
+        np.testing.assert_allclose(a.posterior.means[alive], b.posterior.means[alive],
+                                   rtol=0, atol=1e-12)
+        np.testing.assert_allclose(resp @ a.posterior.means[:, :10], resp @ b.posterior.means[
+            :, :10], rtol=0, atol=1e-12)
+    assert full.filter.log_weights.size == 10                   # K G = 2 x 5, never pruned
+    assert sizes[0] == 10 and 2 <= sizes[-1] < 10                # each component keeps one
+    assert set(pruned.component.tolist()) == {0, 1}
+    with pytest.raises(ValueError, match="prune"):
+        mixip.plugins.bayesian_ip.BayesianIP(prune=0.0)
 
 
 # --------------------------------------------------------------------------- ensemble

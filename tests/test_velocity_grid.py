@@ -116,7 +116,7 @@ def test_posterior_mass_sums_and_the_estimate_is_its_mean(data, model):
 
 
 @settings(max_examples=30, deadline=None)
-@given(st.integers(2, 6), st.integers(0, 10_000))
+@given(st.integers(1, 6), st.integers(0, 10_000))
 def test_merge_hypotheses_gives_the_mixture_moments(g, seed):
     gen = np.random.default_rng(seed)
     m = 4
