@@ -149,6 +149,10 @@ class SimCommand:
                        n_jobs=args.jobs, progress=_bar(f"recording {args.scene}"),
                        **_params(args.param))
         meta = write_recording(demos, args.out)
+        if demos.failed:
+            listed = "; ".join(f"seed {s}: {why}" for s, why in demos.failed)
+            out(f"the expert failed {len(demos.failed)} episode(s) ({listed}); the seed's "
+                f"next episodes were recorded instead")
         out(f"wrote {len(demos)} demonstrations of {args.scene} ({demos!r}) and {meta}")
         return 0
 

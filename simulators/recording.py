@@ -20,8 +20,8 @@ from mixip.agents import Agent, DemonstrationSet
 from mixip.loading import load_demonstrations
 from mixip.validation import check_int
 
-__all__ = ["EVALUATE", "RECORD", "Recording", "episode_seeds", "expert_episode",
-           "load_recording", "record", "write_recording"]
+__all__ = ["EVALUATE", "RECORD", "ExpertFailed", "Recording", "episode_seeds",
+           "expert_episode", "load_recording", "record", "write_recording"]
 
 RECORD = 0
 """Purpose key of recorded episodes."""
@@ -54,6 +54,23 @@ def episode_seeds(seed: int, n: int, purpose: int = RECORD) -> list[int]:
     return [int(child.generate_state(1, np.uint64)[0]) for child in children]
 
 
+class ExpertFailed(RuntimeError):
+    """A scene's scripted expert failed an episode.
+
+    Attributes
+    ----------
+    seed : int
+        The episode's reset seed.
+    reason : str
+        The scene's outcome (``"time limit"`` when the episode ran out of time).
+    """
+
+    def __init__(self, seed: int, reason: str) -> None:
+        super().__init__(f"the expert failed the episode of seed {seed}: {reason}")
+        self.seed = int(seed)
+        self.reason = reason
+
+
 class Recording(DemonstrationSet):
     """Demonstrations recorded in a scene, with where they came from.
 
@@ -73,13 +90,17 @@ class Recording(DemonstrationSet):
         The reset seed of each demonstration's episode.
     params : dict
         The scene's parameters.
+    failed : sequence of (int, str)
+        The episodes the expert failed, as ``(seed, reason)``, in the order of the seed
+        stream; :func:`record` recorded the stream's next episodes instead.
     """
 
     def __init__(self, trajectories: Sequence[np.ndarray], agents: Sequence[Agent], *,
                  scene: str, seed: int | None, rate_hz: float, tasks: Sequence[int],
                  seeds: Sequence[int], params: dict[str, Any] | None = None,
                  sources: Sequence[str] | None = None,
-                 labels: Sequence[int] | None = None) -> None:
+                 labels: Sequence[int] | None = None,
+                 failed: Sequence[tuple[int, str]] = ()) -> None:
         super().__init__(trajectories, agents, sources=sources, labels=labels)
         self.scene = scene
         self.seed = seed
@@ -87,11 +108,12 @@ class Recording(DemonstrationSet):
         self.tasks = tuple(int(t) for t in tasks)
         self.seeds = tuple(int(s) for s in seeds)
         self.params = dict(params or {})
+        self.failed = tuple((int(s), str(r)) for s, r in failed)
 
 
 def record(name: str, n: int = 60, *, seed: int = 0, labels: bool = False,
            n_jobs: int | None = None, progress: Callable[[int, int], None] | None = None,
-           **scene_params: Any) -> Recording:
+           max_failures: int | None = None, **scene_params: Any) -> Recording:
     """Record ``n`` expert episodes of the registered scene ``name``.
 
     Each episode runs the scripted experts of all agents from the reset to the end of the
@@ -118,6 +140,12 @@ def record(name: str, n: int = 60, *, seed: int = 0, labels: bool = False,
     progress : callable, optional
         Called as ``progress(done, n)`` after each episode (after each chunk of episodes when
         parallel).
+    max_failures : int, optional
+        How many failed expert episodes to tolerate (>= 0; default ``max(3, n // 10)``). An
+        episode the expert fails (a scripted expert is not perfect: ``brigade``'s fails
+        about 2 in 100) is left out and the seed stream's next episode recorded instead,
+        so the recording is still the same however it runs; the failures are listed in
+        :attr:`Recording.failed`.
     **scene_params
         Passed to the scene's factory.
 
@@ -130,31 +158,55 @@ def record(name: str, n: int = 60, *, seed: int = 0, labels: bool = False,
     Raises
     ------
     RuntimeError
-        When an expert episode fails (naming its seed).
+        When the expert fails more than ``max_failures`` episodes (naming the first).
     """
     from . import make
     from .episodes import run_episodes
 
     n = check_int(n, "n", minimum=1)
+    limit = max(3, n // 10) if max_failures is None else check_int(
+        max_failures, "max_failures", minimum=0)
     scene = make(name, **scene_params)  # checks the name and parameters before any episode
     try:
         agents, rate = scene.agents, scene.sample_rate_hz
     finally:
         scene.close()
-    seeds = episode_seeds(seed, n, RECORD)
-    episodes = run_episodes(name, scene_params, seeds, _recorded_episode, n_jobs=n_jobs,
-                            progress=progress)
-    trajectories = [samples for samples, _ in episodes]
-    tasks = [task for _, task in episodes]
-    return Recording(trajectories, agents, scene=name, seed=seed, rate_hz=rate, tasks=tasks,
-                     seeds=seeds, params=scene_params,
+    kept: list[tuple[int, np.ndarray, int]] = []
+    failed: list[tuple[int, str]] = []
+    drawn = 0                                   # episodes of the seed stream run so far
+    while len(kept) < n:
+        batch = episode_seeds(seed, drawn + n - len(kept), RECORD)[drawn:]
+        drawn += len(batch)
+        done = len(kept)
+        report = None if progress is None else (
+            lambda i, _total, done=done: progress(min(done + i, n), n))
+        for s, (samples, outcome) in zip(batch, run_episodes(
+                name, scene_params, batch, _recorded_episode, n_jobs=n_jobs, progress=report),
+                strict=True):
+            if samples is None:
+                failed.append((s, outcome))
+            else:
+                kept.append((s, samples, outcome))
+        if len(failed) > limit:
+            first, why = failed[0]
+            raise RuntimeError(
+                f"the expert of {name} failed {len(failed)} of {drawn} episodes, more than "
+                f"max_failures={limit} (the first, seed {first}: {why})")
+    seeds = [s for s, _, _ in kept]
+    tasks = [task for _, _, task in kept]
+    return Recording([samples for _, samples, _ in kept], agents, scene=name, seed=seed,
+                     rate_hz=rate, tasks=tasks, seeds=seeds, params=scene_params,
                      sources=[f"{name} episode {s}" for s in seeds],
-                     labels=tasks if labels else None)
+                     labels=tasks if labels else None, failed=failed)
 
 
-def _recorded_episode(scene: Any, seed: int) -> tuple[np.ndarray, int]:
-    """One expert episode's samples and its task."""
-    return expert_episode(scene, seed), int(scene.episode["task"])
+def _recorded_episode(scene: Any, seed: int) -> tuple[np.ndarray | None, Any]:
+    """One expert episode's samples and its task, or ``None`` and why the expert failed."""
+    try:
+        samples = expert_episode(scene, seed)
+    except ExpertFailed as failure:
+        return None, failure.reason
+    return samples, int(scene.episode["task"])
 
 
 def expert_episode(scene: Any, seed: int) -> np.ndarray:
@@ -162,7 +214,7 @@ def expert_episode(scene: Any, seed: int) -> np.ndarray:
 
     Raises
     ------
-    RuntimeError
+    ExpertFailed
         When the expert fails.
     """
     scene.reset(seed=seed)
@@ -176,8 +228,7 @@ def expert_episode(scene: Any, seed: int) -> np.ndarray:
             break
         scene.step(scene.expert_action())
     if not outcome.success:
-        raise RuntimeError(f"the expert failed the episode of seed {seed}: "
-                           f"{scene.outcome.reason or 'time limit'}")
+        raise ExpertFailed(seed, scene.outcome.reason or "time limit")
     times, samples = scene.samples()
     return samples[times <= scene.duration + 1e-9]
 
@@ -220,6 +271,8 @@ def write_recording(demos: DemonstrationSet, folder: str | Path, *,
         "prefix": PREFIX,
         "tasks": list(getattr(demos, "tasks", ())),
         "episode_seeds": [str(s) for s in getattr(demos, "seeds", ())],
+        "failed_episodes": [{"seed": str(s), "reason": r}
+                            for s, r in getattr(demos, "failed", ())],
         "params": getattr(demos, "params", {}),
     }
     path = folder / METADATA

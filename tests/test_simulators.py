@@ -199,6 +199,43 @@ def test_record_reports_progress():
     assert calls == [(1, 1)] and demos[0].shape[1] == 8
 
 
+def test_a_failed_expert_episode_is_replaced_by_the_next_of_the_stream(monkeypatch, tmp_path,
+                                                                      capsys):
+    """The expert's failures are left out, the stream's next seeds recorded, and listed."""
+    from mixip.simulators import recording as rec
+
+    stream = sim.episode_seeds(3, 6, RECORD)
+    bad = {stream[1], stream[3]}
+
+    def expert(scene, seed):                   # the real expert, failing on two seeds
+        scene.reset(seed=seed)
+        if seed in bad:
+            raise rec.ExpertFailed(seed, "the tool is not on its place")
+        return np.full((5, 8), float(seed % 97))
+
+    monkeypatch.setattr(rec, "expert_episode", expert)
+    calls = []
+    demos = sim.record("handover", n=4, seed=3, progress=lambda d, n: calls.append((d, n)))
+    assert demos.seeds == (stream[0], stream[2], stream[4], stream[5])
+    assert [d[0, 0] for d in demos] == [float(s % 97) for s in demos.seeds]
+    assert demos.failed == ((stream[1], "the tool is not on its place"),
+                            (stream[3], "the tool is not on its place"))
+    assert calls[-1] == (4, 4) and all(d <= n for d, n in calls)
+    meta = json.loads(sim.write_recording(demos, tmp_path / "out").read_text())
+    assert meta["failed_episodes"] == [{"seed": str(stream[1]), "reason": demos.failed[0][1]},
+                                       {"seed": str(stream[3]), "reason": demos.failed[1][1]}]
+    with pytest.raises(RuntimeError, match=rf"failed 2 of 4 episodes, more than "
+                                           rf"max_failures=1 \(the first, seed {stream[1]}"):
+        sim.record("handover", n=4, seed=3, max_failures=1)
+    with pytest.raises(ValueError, match="max_failures"):
+        sim.record("handover", n=4, seed=3, max_failures=-1)
+    from mixip.cli import main
+
+    assert main(["sim", "record", "handover", "-n", "4", "--seed", "3", "-o",
+                 str(tmp_path / "cli")]) == 0
+    assert f"the expert failed 2 episode(s) (seed {stream[1]}: the tool" in capsys.readouterr().out
+
+
 def test_closed_loop_known_phase(model):
     result = sim.evaluate("handover", model, episodes=4, seed=0, known_phase=True, **NARROW)
     print(f"\nclosed loop, {N_RECORDED} demos, known phase: success "
