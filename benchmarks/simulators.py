@@ -9,6 +9,10 @@ line per (scene, phase) and, with ``--json``, writes every figure and episode ro
     python benchmarks/simulators.py --scenes handover --phases known --episodes 10
     python benchmarks/simulators.py --speedup --demos 20 --episodes 20
     python benchmarks/simulators.py --scenes handover --space joint   # the joint angles
+    python benchmarks/simulators.py --scenes handover-tools --phases bip bip:prune=None
+
+A phase ``NAME:KEY=VALUE[:KEY=VALUE...]`` passes ``phase_params`` to the estimator (values
+read as Python literals).
 
 ``--jobs N`` records and evaluates on N processes (the results are the same); ``--speedup``
 instead times recording and evaluation on ``n_jobs=1`` and on every core, in the same run,
@@ -26,6 +30,7 @@ from collections.abc import Sequence
 
 import mixip
 import mixip.simulators as sim
+from mixip.simulators.cli import scene_param
 
 MIXTURES = {"handover": "gaussian", "handover-tools": "gmm", "high-five": "gaussian",
             "mobile-meet": "gaussian", "brigade": "gaussian"}
@@ -57,19 +62,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         demos = sim.record(name, n=args.demos, seed=args.seed, n_jobs=args.jobs, **params)
         print(f"{name}: recorded {len(demos)} demonstrations in "
               f"{time.perf_counter() - start:.0f} s", flush=True)
-        for phase in args.phases:
+        for spec in args.phases:
+            phase, *pairs = spec.split(":")
             model = mixip.InteractionPrimitives(
                 observed=demos.agents[0].name, n_basis=args.n_basis, phase=phase,
+                phase_params=dict(scene_param(pair) for pair in pairs),
                 mixture=MIXTURES[name], random_state=args.seed).fit(demos)
             result = sim.evaluate(name, model, episodes=args.episodes, seed=args.seed,
                                   known_phase=phase == "known", n_jobs=args.jobs, **params)
             dropped = sum(r["dropped"] for r in result["episodes"])
-            print(f"{name:15s} phase {phase:9s} success {result['success_rate']:6.1%}  "
+            print(f"{name:15s} phase {spec:9s} success {result['success_rate']:6.1%}  "
                   f"dropped {dropped:3d}  handover distance "
                   f"{result['mean_handover_distance'] * 100:5.2f} cm  realtime "
                   f"x{result['realtime_factor']:5.1f}  {result['control_rate_hz']:6.0f} "
                   f"ticks/s  ({args.episodes} episodes, {args.demos} demos)", flush=True)
-            results.append({"scene": name, **params, "phase": phase, "mixture": MIXTURES[name],
+            results.append({"scene": name, **params, "phase": spec, "mixture": MIXTURES[name],
                             "demos": args.demos, "n_basis": args.n_basis, **result})
     if args.json:
         with open(args.json, "w", encoding="utf-8") as out:
