@@ -9,10 +9,14 @@ frequencies as prior, and the most probable task.
 The hard case (:func:`overlapping_reaches`): two agents of 24 DOFs, 4 tasks whose goal and
 via-point regions overlap, 10 demonstrations per task, sensor noise 0.03 rad, 8 of the 24
 joints of each agent barely moving but offset by a posture that changes from one
-demonstration to the next; 40 held-out demonstrations. Measured (6 bases, training seeds
-1-4, accuracy at 30 / 50 / 80 % observed): the reference 0.58-0.85 / 0.75-0.90 /
-0.88-0.95, mixip supervised at least as good at 11 of the 12 points (seed 4 at 50 %: 0.75
-against 0.80). With ``covariance_floor=0`` mixip's responsibilities are the reference's
+demonstration to the next; 40 held-out demonstrations. Measured (``python
+benchmarks/recognition.py --seeds 6 --held-out 60``: 6 bases, training seeds
+1-6, 240 held-out demonstrations each, seeds 101-106, accuracy at 30 / 50 / 80 %
+observed): the reference 0.73-0.82 / 0.78-0.87 / 0.89-0.94, mixip supervised at least as
+good at 17 of the 18 points (seed 3 at 50 %: 0.825 against 0.846), on average 6.5 / 2.8 /
+2.4 points better. With 40 held-out demonstrations per seed it was at least as good at 14
+of the 18 (one held-out demonstration is 2.5 points). With ``covariance_floor=0`` mixip's
+responsibilities are the reference's
 (:func:`test_reference_likelihood_is_the_dense_gaussian`): the prefix likelihood is exact,
 and the supervised differences come only from the cross-validated floor.
 """
@@ -321,3 +325,13 @@ def test_three_task_handover_recognised_at_30_percent(supervised):
         task_of = majority_tasks(model, train.labels)
     accuracy = model_accuracy(model, test.trajectories, test.labels, task_of, (0.3,))
     assert accuracy[0] >= 0.99
+
+
+def test_recognition_benchmark_prints_both_accuracies(capsys):
+    from conftest import benchmark_script
+
+    with benchmark_script("recognition") as module:
+        assert module.main(["--seeds", "1", "--held-out", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "training seed 1: mixip [" in out and "reference [" in out
+    assert "of 3 points; mean difference at 30 / 50 / 80 %" in out
