@@ -13,7 +13,10 @@ the innovation densities). :class:`VelocityGrid` runs one such filter per veloci
 grid and per mixture component, updated together in one batched step, with the prior
 masses of :class:`GridPrior`: a Gaussian kernel density of the demonstrated velocities
 ``v_i = 1 / (T_i - 1)`` (weighted by the demonstrations' responsibilities), times the
-grid spacing, and the weights' Gaussian conditional on the velocity. The posterior over
+grid spacing, and the weights' Gaussian conditional on the velocity. That Gaussian has the
+demonstrations' own covariance (:func:`demonstrated_prior`, by default without the
+covariance floor the model chose for its mean at the true phase: a floor lets a misplaced
+phase pass as a change of shape). The posterior over
 the hypotheses is then exact on the grid,
 
 ``log P(k, v_g | z_1..t) = log P(k, v_g) + sum_s log N(z_s; H_s mu_s, H_s Sigma_s H_s^T
@@ -53,6 +56,7 @@ best one).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -80,7 +84,7 @@ from .bayesian_ip import (
 )
 
 __all__ = ["VelocityGrid", "VelocityGridTracker", "GridPrior", "LIVE_NATS",
-           "FINEST_SPACING"]
+           "FINEST_SPACING", "demonstrated_prior"]
 
 #: Silverman's rule of thumb, ``h = 1.06 sigma n^(-1/5)``
 _SILVERMAN = 1.06
@@ -95,6 +99,54 @@ def _spacing(velocities: np.ndarray) -> float:
     if velocities.size < 2:
         return 1.0
     return float(velocities[-1] - velocities[0]) / (velocities.size - 1)
+
+
+def demonstrated_prior(model: Any, floor: float) -> BlockPosterior:
+    """The model's Gaussians over the observed weights with the demonstrations' own covariance.
+
+    Component ``k`` keeps its mean ``m_k`` and weight; its covariance becomes the
+    responsibility-weighted sample covariance of the demonstrations' observed weights,
+    ``S_k = sum_i r_ik (w_i - m_k)(w_i - m_k)^T / d_k`` (``r_ik`` under the model's prior,
+    :func:`~mixip.plugins.bayesian_ip.demo_responsibilities`; ``d_k = n_k - sum_i r_ik^2 /
+    n_k``, ``n - 1`` for one component), plus ``floor * diag(S_k) + eps I`` with ``eps =
+    1e-10 * mean(diag(S_k))``: for one component exactly
+    :func:`mixip.regularisation.regularised_covariance` at ``floor``.
+
+    Parameters
+    ----------
+    model : FittedModel
+    floor : float
+        Relative diagonal floor (>= 0).
+
+    Returns
+    -------
+    BlockPosterior
+        Dense covariances, ``(K, M, M)``.
+
+    Raises
+    ------
+    ValueError
+        If a component has less than two demonstrations' worth of responsibility.
+    """
+    prior = model.observed_prior
+    w = np.asarray(model.observed_weights, dtype=float)                  # (n, M)
+    resp = demo_responsibilities(prior, w)                               # (n, K)
+    n_k = resp.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):                  # checked below
+        d_k = n_k - np.sum(resp ** 2, axis=0) / n_k
+    if not np.all(d_k > 0.0):
+        raise ValueError("every mixture component needs at least two demonstrations for "
+                         "the grid's covariance; give covariance_floor=None to use the "
+                         "model's")
+    covs = np.empty_like(prior.covs)
+    for c in range(n_k.size):
+        dev = w - prior.means[c]
+        cov = (resp[:, c, None] * dev).T @ dev / d_k[c]
+        diag = np.diag(cov).copy()
+        cov[np.diag_indices_from(cov)] += floor * diag + 1e-10 * max(float(diag.mean()),
+                                                                      1e-300)
+        covs[c] = cov
+    return BlockPosterior(prior.means, covs, prior.log_weights, prior.n_dofs)
 
 
 class GridPrior:
@@ -460,13 +512,24 @@ class VelocityGrid:
     share_posterior : bool
         Hand the session the grid's posterior over the observed weights (default True);
         False: the session conditions at the reported phase.
+    covariance_floor : float or None
+        The filters start from the demonstrations' own covariance of the observed weights
+        with this relative floor (>= 0; :func:`demonstrated_prior`), not from the model's.
+        ``None``: the model's, whose floor the cross-validation chose for the mean at the
+        true phase. That floor adds variance to every weight on its own, which lets the
+        filters explain a misplaced phase as a change of shape: on the benchmark family's
+        amplitude member (floor 0.01) the phase error at 30 / 50 / 80 % observed was 0.037
+        / 0.028 / 0.021 with the model's covariance and 0.040 / 0.016 / 0.005 with the
+        demonstrations' (the default, 0), the RMSE 2.35 / 2.38 / 1.18 and 2.24 / 1.20 /
+        0.95 times the true-phase oracle's (10 held-out demonstrations; the other members
+        in ``docs/theory.md``). The predictions still go through the model's regression.
     """
 
     def __init__(self, n_velocities: int = 24, *, min_speed: float = 0.9,
                  max_speed: float = 1.1, bandwidth: float = 1.0, velocity_weights: bool = True,
                  expected_length: float | None = None, velocity_spread: float = 0.3,
                  refine: bool = True, prune: float | None = 40.0,
-                 share_posterior: bool = True) -> None:
+                 share_posterior: bool = True, covariance_floor: float | None = 0.0) -> None:
         self.n_velocities = check_int(n_velocities, "n_velocities", minimum=1)
         self.min_speed = check_range(min_speed, "min_speed", 0.0, 1.0, open_low=True)
         self.max_speed = check_range(max_speed, "max_speed", 1.0)
@@ -482,10 +545,15 @@ class VelocityGrid:
             expected_length, "expected_length", 1.0, open_low=True)
         self.velocity_spread = check_positive_float(velocity_spread, "velocity_spread")
         self.prune = None if prune is None else check_positive_float(prune, "prune")
+        self.covariance_floor = None if covariance_floor is None else check_positive_float(
+            covariance_floor, "covariance_floor", allow_zero=True)
 
     def start(self, model: Any) -> VelocityGridTracker:
         """Return a fresh tracker for a :class:`~mixip.interfaces.FittedModel` (or a model)."""
         model = as_fitted(model)
+        if self.covariance_floor is not None:
+            model = dataclasses.replace(model, observed_prior=demonstrated_prior(
+                model, self.covariance_floor))
         prior = model.observed_prior
         learned = None
         if self.expected_length is None:
@@ -512,4 +580,5 @@ class VelocityGrid:
                 "velocity_weights": self.velocity_weights,
                 "expected_length": self.expected_length,
                 "velocity_spread": self.velocity_spread, "refine": self.refine,
-                "prune": self.prune, "share_posterior": self.share_posterior}
+                "prune": self.prune, "share_posterior": self.share_posterior,
+                "covariance_floor": self.covariance_floor}

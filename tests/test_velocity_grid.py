@@ -10,7 +10,8 @@ from mixip.datasets import synthetic_handover
 from mixip.gaussian import BlockPosterior, logsumexp
 from mixip.noise import whiten
 from mixip.plugins.bayesian_ip import merge_hypotheses
-from mixip.plugins.velocity_grid import GridPrior, VelocityGrid
+from mixip.plugins.velocity_grid import GridPrior, VelocityGrid, demonstrated_prior
+from mixip.regularisation import regularised_covariance
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +87,7 @@ def test_recovers_the_velocity_when_the_model_is_true(model):
     fitted = model.fitted_
     gen = np.random.default_rng(0)
     prior = fitted.observed_prior
-    estimator = VelocityGrid(velocity_weights=False)
+    estimator = VelocityGrid(velocity_weights=False, covariance_floor=None)   # the model's own
     for length in (110, 150, 190):
         w = gen.multivariate_normal(prior.means[0], prior.covs[0])
         phases = np.linspace(0.0, 1.0, length)
@@ -258,3 +259,40 @@ def test_demonstrations_of_one_length(data):
     for row in trajs[0][:80, :6]:
         est = tracker.update(row)
     assert np.isfinite(est.phase) and abs(est.phase - 79 / 99) < 0.05
+
+
+def test_the_filters_start_from_the_demonstrations_covariance(data):
+    """Default: the demonstrations' own covariance (floor 0), not the model's floored one."""
+    model = _fit(data, mixture_params={"covariance_floor": 0.05})
+    fitted = model.fitted_
+    w = fitted.observed_weights
+    for floor in (0.0, 0.3):
+        own = demonstrated_prior(fitted, floor)
+        np.testing.assert_allclose(own.covs[0], regularised_covariance(w, floor), rtol=1e-12,
+                                   atol=1e-15)
+        np.testing.assert_array_equal(own.means, fitted.observed_prior.means)
+    default = VelocityGrid(velocity_weights=False).start(model)
+    np.testing.assert_allclose(default.prior.covs, demonstrated_prior(fitted, 0.0).covs,
+                               rtol=1e-12, atol=1e-15)
+    floored = VelocityGrid(velocity_weights=False, covariance_floor=None).start(model)
+    np.testing.assert_array_equal(floored.prior.covs, fitted.observed_prior.covs)
+    assert not np.allclose(default.prior.covs, floored.prior.covs)
+    # two tasks: each component's responsibility-weighted covariance about its own mean
+    tasks = synthetic_handover(40, n_tasks=2, rng=4)
+    two = mixip.InteractionPrimitives(observed="leader", n_basis=8).fit(
+        tasks.demonstrations(range(30)))
+    fitted2 = two.fitted_
+    prior2, w2 = fitted2.observed_prior, fitted2.observed_weights
+    log_r = prior2.log_weights + np.array([
+        [-0.5 * (x - m) @ np.linalg.solve(c, x - m) - 0.5 * np.linalg.slogdet(c)[1]
+         for m, c in zip(prior2.means, prior2.covs, strict=True)] for x in w2])
+    r = np.exp(log_r - logsumexp(log_r, axis=1)[:, None])
+    got = demonstrated_prior(fitted2, 0.0)
+    for k in range(2):
+        dev = w2 - prior2.means[k]
+        d = r[:, k].sum() - (r[:, k] ** 2).sum() / r[:, k].sum()
+        want = (r[:, k, None] * dev).T @ dev / d
+        want[np.diag_indices_from(want)] += 1e-10 * np.diag(want).mean()
+        np.testing.assert_allclose(got.covs[k], want, rtol=1e-7, atol=1e-14)
+    with pytest.raises(ValueError, match="covariance_floor must be a finite number >= 0"):
+        VelocityGrid(covariance_floor=-0.1)
