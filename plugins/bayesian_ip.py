@@ -106,7 +106,8 @@ from mixip.validation import (
 
 __all__ = ["JointEKF", "JointEnsemble", "JointPhaseTracker", "BayesianIP", "EnsembleBIP",
            "VelocityPrior", "demonstrated_velocity_prior", "fixed_velocity_prior",
-           "velocity_hypotheses", "demo_responsibilities", "merge_hypotheses",
+           "velocity_hypotheses", "demo_responsibilities", "demo_masses", "merge_hypotheses",
+           "hypotheses_to_keep",
            "DEFAULT_EXPECTED_LENGTH"]
 
 
@@ -588,13 +589,8 @@ def demonstrated_velocity_prior(model: Any, *, with_weights: bool = True
     v = 1.0 / (np.asarray(lengths, dtype=float) - 1.0)                   # (n,)
     prior = model.observed_prior
     w = model.observed_weights                                            # (n, M)
-    resp = demo_responsibilities(prior, w)                               # (n, K)
-    n_k = resp.sum(axis=0)
-    with np.errstate(invalid="ignore", divide="ignore"):                  # checked below
-        d_k = n_k - np.sum(resp ** 2, axis=0) / n_k
-    if not np.all(d_k > 0.0):                                             # also catches NaN
-        raise ValueError("every mixture component needs at least two demonstrations to "
-                         "learn its velocity prior; give expected_length instead")
+    resp, n_k, d_k = demo_masses(prior, w, "to learn its velocity prior; give "
+                                 "expected_length instead")
     means = resp.T @ v / n_k
     dev = v[:, None] - means                                              # (n, K)
     variances = np.sum(resp * dev ** 2, axis=0) / d_k
@@ -624,6 +620,40 @@ def demo_responsibilities(prior: BlockPosterior, weights: np.ndarray) -> np.ndar
     log_r = prior.log_weights + component_log_densities(weights, prior.means, prior.covs,
                                                          "prior weight covariance")
     return np.exp(log_r - logsumexp(log_r, axis=1)[:, None])
+
+
+def demo_masses(prior: BlockPosterior, weights: np.ndarray, need: str
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Responsibilities, masses and unbiased denominators of the demonstrations per component.
+
+    ``r_ik`` (:func:`demo_responsibilities`), ``n_k = sum_i r_ik`` and ``d_k = n_k - sum_i
+    r_ik^2 / n_k`` (``n - 1`` for one component), the denominator of weighted sample
+    (co)variances.
+
+    Parameters
+    ----------
+    prior : BlockPosterior
+    weights : ndarray, shape (n, M)
+    need : str
+        What the caller needs them for, ending the error message.
+
+    Returns
+    -------
+    resp : ndarray, shape (n, K)
+    n_k, d_k : ndarray, shape (K,)
+
+    Raises
+    ------
+    ValueError
+        If a component has less than two demonstrations' worth of responsibility.
+    """
+    resp = demo_responsibilities(prior, weights)
+    n_k = resp.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):                  # checked below
+        d_k = n_k - np.sum(resp ** 2, axis=0) / n_k
+    if not np.all(d_k > 0.0):                                             # also catches NaN
+        raise ValueError(f"every mixture component needs at least two demonstrations {need}")
+    return resp, n_k, d_k
 
 
 def velocity_hypotheses(prior: BlockPosterior, velocity: VelocityPrior, n_hypotheses: int
@@ -731,6 +761,32 @@ def merge_hypotheses(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarra
     return BlockPosterior(out_means, out_covs, out_log_w, n_dofs)
 
 
+def hypotheses_to_keep(log_weights: np.ndarray, component: np.ndarray, prune: float
+                       ) -> np.ndarray | None:
+    """Which hypotheses survive pruning: within ``prune`` nats of the best, or a component's best.
+
+    Parameters
+    ----------
+    log_weights : ndarray, shape (H,)
+    component : ndarray of int, shape (H,)
+        The mixture component of each hypothesis.
+    prune : float
+        Nats below the best log weight (> 0).
+
+    Returns
+    -------
+    ndarray of bool, shape (H,), or None
+        The mask of hypotheses to keep; ``None`` when every one is kept.
+    """
+    keep = log_weights >= log_weights.max() - prune
+    if keep.all():
+        return None
+    for c in np.unique(component[~keep]):                # each component keeps its best
+        own = np.flatnonzero(component == c)
+        keep[own[np.argmax(log_weights[own])]] = True
+    return None if keep.all() else keep
+
+
 # ----------------------------------------------------------------------------- trackers
 class JointPhaseTracker:
     """Per-session state of :class:`BayesianIP` and :class:`EnsembleBIP`.
@@ -775,23 +831,13 @@ class JointPhaseTracker:
         self.component = np.repeat(np.arange(self._n_components), self._n_hypotheses)
         self._started = False
 
-    def _drop_unlikely(self) -> None:
-        """Drop the hypotheses ``prune`` nats below the best; a component keeps its best."""
-        lw = self.filter.log_weights
-        keep = lw >= lw.max() - self._prune
-        if keep.all():
-            return
-        for c in np.unique(self.component[~keep]):
-            own = np.flatnonzero(self.component == c)
-            keep[own[np.argmax(lw[own])]] = True
-        if not keep.all():
-            self.filter.keep(keep)
-            self.component = self.component[keep]
-
     def _analyse(self, z: np.ndarray) -> None:
         self.filter.update(z)
         if self._prune is not None and self._n_hypotheses > 1:
-            self._drop_unlikely()
+            keep = hypotheses_to_keep(self.filter.log_weights, self.component, self._prune)
+            if keep is not None:
+                self.filter.keep(keep)
+                self.component = self.component[keep]
 
     def update(self, reading: np.ndarray, *, phase: float | None = None,
                t: float | None = None, posterior: BlockPosterior | None = None

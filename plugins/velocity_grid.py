@@ -77,9 +77,11 @@ from mixip.validation import (
 from .bayesian_ip import (
     DEFAULT_EXPECTED_LENGTH,
     VelocityPrior,
+    demo_masses,
     demo_responsibilities,
     demonstrated_velocity_prior,
     fixed_velocity_prior,
+    hypotheses_to_keep,
     merge_hypotheses,
 )
 
@@ -107,7 +109,7 @@ def demonstrated_prior(model: Any, floor: float) -> BlockPosterior:
     Component ``k`` keeps its mean ``m_k`` and weight; its covariance becomes the
     responsibility-weighted sample covariance of the demonstrations' observed weights,
     ``S_k = sum_i r_ik (w_i - m_k)(w_i - m_k)^T / d_k`` (``r_ik`` under the model's prior,
-    :func:`~mixip.plugins.bayesian_ip.demo_responsibilities`; ``d_k = n_k - sum_i r_ik^2 /
+    :func:`~mixip.plugins.bayesian_ip.demo_masses`; ``d_k = n_k - sum_i r_ik^2 /
     n_k``, ``n - 1`` for one component), plus ``floor * diag(S_k) + eps I`` with ``eps =
     1e-10 * mean(diag(S_k))``: for one component exactly
     :func:`mixip.regularisation.regularised_covariance` at ``floor``.
@@ -130,16 +132,10 @@ def demonstrated_prior(model: Any, floor: float) -> BlockPosterior:
     """
     prior = model.observed_prior
     w = np.asarray(model.observed_weights, dtype=float)                  # (n, M)
-    resp = demo_responsibilities(prior, w)                               # (n, K)
-    n_k = resp.sum(axis=0)
-    with np.errstate(invalid="ignore", divide="ignore"):                  # checked below
-        d_k = n_k - np.sum(resp ** 2, axis=0) / n_k
-    if not np.all(d_k > 0.0):
-        raise ValueError("every mixture component needs at least two demonstrations for "
-                         "the grid's covariance; give covariance_floor=None to use the "
-                         "model's")
+    resp, _, d_k = demo_masses(prior, w, "for the grid's covariance; give "
+                               "covariance_floor=None to use the model's")
     covs = np.empty_like(prior.covs)
-    for c in range(n_k.size):
+    for c in range(d_k.size):
         dev = w - prior.means[c]
         cov = (resp[:, c, None] * dev).T @ dev / d_k[c]
         diag = np.diag(cov).copy()
@@ -386,14 +382,8 @@ class VelocityGridTracker:
             self._previous = (self._previous[0][keep], self._previous[1])
 
     def _drop_unlikely(self) -> None:
-        lw = self.log_weights
-        keep = lw >= lw.max() - self._prune
-        if keep.all():
-            return
-        for c in np.unique(self.component[~keep]):         # each component keeps its best
-            own = np.flatnonzero(self.component == c)
-            keep[own[np.argmax(lw[own])]] = True
-        if not keep.all():
+        keep = hypotheses_to_keep(self.log_weights, self.component, self._prune)
+        if keep is not None:
             self._keep(keep)
 
     def _refine_component(self, c: int) -> None:

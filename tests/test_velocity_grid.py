@@ -9,7 +9,7 @@ import mixip
 from mixip.datasets import synthetic_handover
 from mixip.gaussian import BlockPosterior, logsumexp
 from mixip.noise import whiten
-from mixip.plugins.bayesian_ip import merge_hypotheses
+from mixip.plugins.bayesian_ip import hypotheses_to_keep, merge_hypotheses
 from mixip.plugins.velocity_grid import GridPrior, VelocityGrid, demonstrated_prior
 from mixip.regularisation import regularised_covariance
 
@@ -296,3 +296,12 @@ def test_the_filters_start_from_the_demonstrations_covariance(data):
         np.testing.assert_allclose(got.covs[k], want, rtol=1e-7, atol=1e-14)
     with pytest.raises(ValueError, match="covariance_floor must be a finite number >= 0"):
         VelocityGrid(covariance_floor=-0.1)
+
+
+def test_hypotheses_to_keep_prunes_but_keeps_every_components_best():
+    log_w = np.array([0.0, -50.0, -1.0, -60.0, -45.0])
+    component = np.array([0, 0, 1, 1, 2])
+    np.testing.assert_array_equal(hypotheses_to_keep(log_w, component, 40.0),
+                                  [True, False, True, False, True])
+    assert hypotheses_to_keep(log_w, component, 100.0) is None        # nothing to drop
+    assert hypotheses_to_keep(np.array([0.0, -50.0]), np.array([0, 1]), 40.0) is None
