@@ -64,9 +64,9 @@ _LAPACK: tuple = ()
 def lapack_routines() -> tuple:
     """``(dpotrf, dtrtri, dgemm)`` from scipy's LAPACK and BLAS, on first use.
 
-    The one-reading updates (:meth:`BlockPosterior.condition_reading`, the ``bip``
-    filter's) call them directly: numpy.linalg's overhead is several times the ``P x P``
-    work. Imported late for ``import mixip``'s time.
+    The one-reading update (:meth:`BlockPosterior.condition_reading`) calls them
+    directly: numpy.linalg's overhead is several times the ``P x P`` work. Imported late
+    for ``import mixip``'s time.
     """
     global _LAPACK
     if not _LAPACK:

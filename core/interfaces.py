@@ -44,7 +44,9 @@ class Basis(Protocol):
     with respect to the phase, same shape. ``params()`` returns the JSON-serialisable
     keyword arguments that rebuild the basis through its registered factory. A basis may
     also offer ``basis.row(phase)``, the row at one phase (shape ``(n_basis,)``, equal to
-    ``basis([phase])[0]``); sessions use it for each reading when it is there.
+    ``basis([phase])[0]``); sessions use it for each reading when it is there. And it may
+    offer ``basis.values_and_derivative(phases)``, the pair ``(basis(phases),
+    basis.derivative(phases))`` from one evaluation, which ``bip`` uses at every reading.
     """
 
     n_basis: int

@@ -75,11 +75,20 @@ class _Basis:
 
     def derivative(self, phases: Any) -> np.ndarray:
         """Derivative of the design matrix with respect to the phase, ``(n_phases, n_basis)``."""
+        return self.values_and_derivative(phases)[1]
+
+    def values_and_derivative(self, phases: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``(self(phases), self.derivative(phases))`` from one evaluation, each ``(n, N)``.
+
+        For the phase estimators that linearise at every reading (``bip``). Normalised,
+        ``phi = b / s`` with ``s = sum_i b_i`` and ``phi' = (b' - phi sum_i b'_i) / s``.
+        """
         b, db = self._raw(_phases(phases)[:, None])
         if not self.normalize:
-            return db
+            return b, db
         s = b.sum(axis=1, keepdims=True)
-        return db / s - b * db.sum(axis=1, keepdims=True) / s**2
+        phi = b / s
+        return phi, (db - phi * db.sum(axis=1, keepdims=True)) / s
 
 
 class GaussianBasis(_Basis):
@@ -116,8 +125,9 @@ class GaussianBasis(_Basis):
         return np.exp(diff * diff * (-0.5 / self.h))  # eq. 3.12
 
     def _raw(self, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        b = self._values(phases)
-        return b, -(phases - self.centers) / self.h * b
+        diff = phases - self.centers
+        b = np.exp(diff * diff * (-0.5 / self.h))
+        return b, diff * (-1.0 / self.h) * b
 
 
 class VonMisesBasis(_Basis):

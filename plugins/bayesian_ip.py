@@ -90,7 +90,6 @@ from mixip.gaussian import (
     LOG_2PI,
     BlockPosterior,
     component_log_densities,
-    lapack_routines,
     logsumexp,
 )
 from mixip.interfaces import PhaseEstimate, as_fitted
@@ -196,7 +195,7 @@ class JointEKF:
         self.basis = basis
         self.n_dofs = prior.n_dofs
         self.n_basis = m // prior.n_dofs
-        self._noise = alpha * np.eye(prior.n_dofs)
+        self._alpha = float(alpha)
         self._q = (process_noise[0] ** 2, process_noise[1] ** 2)
         self._bounds = _bounds(velocity_bounds)
         means = np.empty((k, m + 2))
@@ -237,10 +236,14 @@ class JointEKF:
 
     def _linearise(self, means: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``h(s)`` and ``dh/dtau``, both ``(K, P)``, and the basis rows ``phi`` ``(K, N)``."""
-        tau = means[:, 0]
-        phi, dphi = self.basis(tau), self.basis.derivative(tau)
+        phi, dphi = self._basis_and_derivative(means[:, 0])
         w = means[:, 2:].reshape(means.shape[0], self.n_dofs, self.n_basis)
         return np.einsum("kpn,kn->kp", w, phi), np.einsum("kpn,kn->kp", w, dphi), phi
+
+    def _basis_and_derivative(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``phi(tau)`` and ``phi'(tau)``, each ``(K, N)``: in one evaluation when the basis can."""
+        both = getattr(self.basis, "values_and_derivative", None)
+        return both(tau) if both is not None else (self.basis(tau), self.basis.derivative(tau))
 
     def measure(self, means: np.ndarray) -> np.ndarray:
         """Noise-free readings ``h(s) = H_tau w_o`` (eq. 3.21) of states ``(K, D)``: ``(K, P)``."""
@@ -278,39 +281,31 @@ class JointEKF:
         ValueError
             If an innovation covariance is not positive definite.
         """
-        potrf, trtri, gemm = lapack_routines()
-        k, d = self.means.shape
+        h, d = self.means.shape
         p, n = self.n_dofs, self.n_basis
-        tau = self.means[:, 0]
-        phis, dphis = self.basis(tau), self.basis.derivative(tau)
-        means, covs = self.means.copy(), self.covs.copy()
-        loglik = np.empty(k)
-        # One reading is small work: LAPACK/BLAS are called directly (numpy.linalg's
-        # overhead is several times the P x P work), as in BlockPosterior.condition_reading.
-        for c in range(k):          # K is small: 2-D products are faster than batched ones
-            mean, cov, phi = self.means[c], self.covs[c], phis[c]
-            w = mean[2:].reshape(p, n)
-            pred, slope = w.dot(phi), w.dot(dphis[c])                    # h(s), dh/dtau
-            # J Sigma = dh/dtau Sigma[0] + (I_P kron phi^T) Sigma[2:], shape (P, D)
-            js = phi @ cov[2:].reshape(p, n, d)
-            js += slope[:, None] * cov[0]
-            # innovation covariance J Sigma J^T + alpha I_P (inverse of eq. 3.19); the
-            # Cholesky factorisation reads only its lower triangle
-            innov = js[:, 2:].reshape(p, p, n).dot(phi)
-            innov += js[:, :1] * slope
-            innov += self._noise
-            chol, info = potrf(innov, lower=1, clean=1, overwrite_a=1)
-            if info:
-                raise ValueError("the EKF innovation covariance is not positive definite; "
-                                 "increase observation_noise")
-            chol_inv = trtri(chol, lower=1)[0]                           # L^-1, P x P
-            v = chol_inv.dot(js)                                         # L^-1 J Sigma
-            u = chol_inv.dot(z - pred)                                   # L^-1 (z - h(s))
-            means[c] += u.dot(v)                                         # eq. 3.17
-            # eq. 3.18 as Sigma - V^T V, in place on the copy (Sigma symmetric)
-            gemm(-1.0, v.T, v.T, beta=1.0, c=covs[c].T, trans_b=1, overwrite_c=1)
-            log_det = sum(map(math.log, chol.diagonal().tolist()))
-            loglik[c] = -0.5 * (u.dot(u) + 2.0 * log_det + p * LOG_2PI)
+        means, covs = self.means, self.covs
+        phi, dphi = self._basis_and_derivative(means[:, 0])                  # (H, N)
+        w = means[:, 2:].reshape(h, p, n)
+        pred = (w @ phi[:, :, None])[..., 0]                                 # h(s), (H, P)
+        slope = (w @ dphi[:, :, None])[..., 0]                               # dh/dtau
+        # every hypothesis at once: a reading is small work, and one stacked call per
+        # product costs less than one call per hypothesis
+        # J Sigma = dh/dtau Sigma[0] + (I_P kron phi^T) Sigma[2:], shape (H, P, D)
+        js = (phi[:, None, None, :] @ covs[:, 2:].reshape(h, p, n, d))[:, :, 0, :]
+        js += slope[:, :, None] * covs[:, None, 0, :]
+        # innovation covariance J Sigma J^T + alpha I_P (inverse of eq. 3.19), (H, P, P)
+        innov = (js[:, :, 2:].reshape(h, p, p, n) @ phi[:, None, :, None])[..., 0]
+        innov += js[:, :, :1] * slope[:, None, :]
+        innov.reshape(h, p * p)[:, ::p + 1] += self._alpha                  # the diagonals
+        chol = _innovation_factor(innov, "EKF")
+        chol_inv = np.linalg.inv(chol)                                       # L^-1
+        v = chol_inv @ js                                                    # L^-1 J Sigma
+        u = (chol_inv @ (z - pred)[:, :, None])[..., 0]                      # L^-1 (z - h(s))
+        means = means + (u[:, None, :] @ v)[:, 0]                            # eq. 3.17
+        vtv = np.swapaxes(v, 1, 2) @ v
+        covs = np.subtract(covs, vtv, out=vtv)       # eq. 3.18 as Sigma - V^T V, a new array
+        log_det = np.log(chol.reshape(h, p * p)[:, ::p + 1]).sum(axis=1)   # log |L|
+        loglik = -0.5 * ((u * u).sum(axis=1) + 2.0 * log_det + p * LOG_2PI)
         _clamp(means, self._bounds, self._previous)
         self.means, self.covs = means, covs
         self.log_weights = self.log_weights + loglik
@@ -713,7 +708,8 @@ def velocity_hypotheses(prior: BlockPosterior, velocity: VelocityPrior, n_hypoth
 
 
 def merge_hypotheses(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarray,
-                     component: np.ndarray, n_components: int, n_dofs: int) -> BlockPosterior:
+                     component: np.ndarray, n_components: int, n_dofs: int, *,
+                     skip: int = 0) -> BlockPosterior:
     """One Gaussian per component from weighted Gaussian hypotheses (moment matching).
 
     Component ``k``'s hypotheses ``h`` (``component[h] == k``) with weights ``w_h``
@@ -723,8 +719,8 @@ def merge_hypotheses(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarra
 
     Parameters
     ----------
-    means : ndarray, shape (H, M)
-    covs : ndarray, shape (H, M, M)
+    means : ndarray, shape (H, S)
+    covs : ndarray, shape (H, S, S)
     log_weights : ndarray, shape (H,)
     component : ndarray of int, shape (H,)
         The component of each hypothesis, non-decreasing (a component's hypotheses are
@@ -732,33 +728,43 @@ def merge_hypotheses(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarra
     n_components : int
     n_dofs : int
         ``P``.
+    skip : int
+        The first ``skip`` entries of each state are not weights (``bip``'s phase and
+        velocity) and are left out: the weights are ``M = S - skip``. Passing whole
+        states keeps the sums over contiguous arrays (a slice of the weights would be
+        copied).
 
     Returns
     -------
     BlockPosterior
+        Means ``(K, M)``, covariances ``(K, M, M)`` (views into ``(K, S, S)`` arrays when
+        ``skip > 0``), exactly symmetric.
     """
-    m = means.shape[1]
-    out_means = np.empty((n_components, m))
-    out_covs = np.empty((n_components, m, m))
+    s = means.shape[1]
+    out_means = np.empty((n_components, s))
+    out_covs = np.empty((n_components, s, s))
     out_log_w = np.empty(n_components)
     bounds = np.searchsorted(component, np.arange(n_components + 1))
     for c in range(n_components):
-        own = slice(int(bounds[c]), int(bounds[c + 1]))                 # views, not copies
-        if own.stop - own.start == 1:                                   # one: itself
-            out_means[c], out_covs[c], out_log_w[c] = means[own.start], covs[own.start], \
-                log_weights[own.start]
+        a, b = int(bounds[c]), int(bounds[c + 1])
+        if b - a == 1:                                                  # one: itself
+            out_means[c], out_covs[c], out_log_w[c] = means[a], covs[a], log_weights[a]
             continue
-        lw = log_weights[own]
-        out_log_w[c] = logsumexp(lw)
-        w = np.exp(lw - out_log_w[c])                                   # (G,)
-        mean = w @ means[own]
-        dev = means[own] - mean                                         # (G, M)
-        # sum_g w_g (Sigma_g + d_g d_g^T) as matrix products (BLAS)
-        cov = (w @ covs[own].reshape(w.size, m * m)).reshape(m, m)
+        lw = log_weights[a:b]
+        top = lw.max()
+        w = np.exp(lw - top)                                            # (G,)
+        total = w.sum()
+        w /= total
+        out_log_w[c] = top + math.log(total)
+        mean = w @ means[a:b]
+        dev = means[a:b] - mean                                         # (G, S)
+        # sum_g w_g (Sigma_g + d_g d_g^T) as matrix products (BLAS), then made symmetric
+        cov = (w @ covs[a:b].reshape(b - a, s * s)).reshape(s, s)
         cov += (dev * w[:, None]).T @ dev
+        np.add(cov, cov.T, out=out_covs[c])
+        out_covs[c] *= 0.5
         out_means[c] = mean
-        out_covs[c] = 0.5 * (cov + cov.T)
-    return BlockPosterior(out_means, out_covs, out_log_w, n_dofs)
+    return BlockPosterior(out_means[:, skip:], out_covs[:, skip:, skip:], out_log_w, n_dofs)
 
 
 def hypotheses_to_keep(log_weights: np.ndarray, component: np.ndarray, prune: float
@@ -899,8 +905,9 @@ class JointPhaseTracker:
         :func:`merge_hypotheses`.
         """
         f = self.filter
+        skip = 0
         if isinstance(f, JointEKF):        # views: the filter replaces, never edits, its arrays
-            means, covs = f.means[:, 2:], f.covs[:, 2:, 2:]
+            means, covs, skip = f.means, f.covs, 2                      # whole states
         else:
             members = f.members[..., 2:]                                # (K, E, M)
             means = members.mean(axis=1)
@@ -910,8 +917,9 @@ class JointPhaseTracker:
         log_w = np.asarray(f.log_weights, dtype=float)
         p = self.model.n_observed_dofs
         if self._n_hypotheses == 1:
-            return BlockPosterior(means, covs, log_w, p)
-        return merge_hypotheses(means, covs, log_w, self.component, self._n_components, p)
+            return BlockPosterior(means[:, skip:], covs[:, skip:, skip:], log_w, p)
+        return merge_hypotheses(means, covs, log_w, self.component, self._n_components, p,
+                                skip=skip)
 
     def batch(self, observed_rows: np.ndarray, phases: np.ndarray | None) -> np.ndarray:
         """Phases of a whole prefix, shape ``(n_steps,)``, from a fresh filter.

@@ -31,3 +31,18 @@ def test_design_matrix_and_derivative_keep_their_shapes():
 def test_row_rejects_a_phase_that_is_not_finite(bad):
     with pytest.raises(ValueError, match="phase must be a finite number, got"):
         GaussianBasis(5).row(bad)
+
+
+@settings(max_examples=40, deadline=None)
+@given(phases=st.lists(st.floats(0.0, 1.0), min_size=1, max_size=6),
+       index=st.integers(0, len(BASES) - 1))
+def test_values_and_derivative_are_the_design_matrix_and_its_derivative(phases, index):
+    basis = BASES[index]
+    phi, dphi = basis.values_and_derivative(np.array(phases))
+    np.testing.assert_array_equal(phi, basis(np.array(phases)))
+    np.testing.assert_array_equal(dphi, basis.derivative(np.array(phases)))
+    eps = 1e-6
+    inner = np.clip(np.array(phases), eps, 1.0 - eps)
+    numeric = (basis(inner + eps) - basis(inner - eps)) / (2 * eps)
+    scale = max(1.0, float(np.abs(numeric).max()))
+    np.testing.assert_allclose(basis.derivative(inner), numeric, rtol=0, atol=1e-5 * scale)

@@ -80,32 +80,64 @@ def test_jacobian_matches_central_differences(model, data):
     assert np.all(jac[:, 1] == 0.0)                                # the velocity is unobserved
 
 
-def test_update_equals_dense_linearised_kalman_update(model, data):
-    ekf = _interior_filter(model, data)
-    mean, cov = ekf.means[0].copy(), ekf.covs[0].copy()
-    z = data.trajectories[44][40, :6]
-    p, n = model.n_observed_dofs, model.basis_.n_basis
+def _dense_update(model, mean, cov, z):
+    """The linearised Kalman update of one state with a dense Jacobian (Joseph form)."""
+    p = model.n_observed_dofs
     alpha = model.observation_noise_ * 16.0
     tau = np.array([mean[0]])
-    w = mean[2:].reshape(p, n)
+    w = mean[2:].reshape(p, model.basis_.n_basis)
     jac = np.hstack([(w @ model.basis_.derivative(tau)[0])[:, None], np.zeros((p, 1)),
                      np.kron(np.eye(p), model.basis_(tau))])       # dense J, (P, D)
     resid = z - np.kron(np.eye(p), model.basis_(tau)) @ mean[2:]
     s = jac @ cov @ jac.T + alpha * np.eye(p)
     gain = cov @ jac.T @ np.linalg.inv(s)
-    expected_mean = mean + gain @ resid
     joseph = np.eye(cov.shape[0]) - gain @ jac
-    expected_cov = joseph @ cov @ joseph.T + alpha * gain @ gain.T
     _, logdet = np.linalg.slogdet(2 * np.pi * s)
-    expected_ll = -0.5 * (resid @ np.linalg.solve(s, resid) + logdet)
+    return (mean + gain @ resid, joseph @ cov @ joseph.T + alpha * gain @ gain.T,
+            -0.5 * (resid @ np.linalg.solve(s, resid) + logdet))
+
+
+def test_update_equals_dense_linearised_kalman_update(model, data):
+    """Every velocity hypothesis (updated together, stacked) is its own dense EKF update."""
+    ekf = _interior_filter(model, data)
+    means, covs = ekf.means.copy(), ekf.covs.copy()
+    assert means.shape[0] == 5                                     # n_velocities
+    z = data.trajectories[44][40, :6]
     before = ekf.log_weights.copy()
     loglik = ekf.update(z)
-    assert 0.0 < expected_mean[0] < 1.0                            # no clamping involved
-    np.testing.assert_allclose(ekf.means[0], expected_mean, rtol=0, atol=1e-10)
-    np.testing.assert_allclose(ekf.covs[0], expected_cov, rtol=0,
-                               atol=1e-10 * np.abs(cov).max())
-    np.testing.assert_allclose(loglik[0], expected_ll, rtol=1e-10)
+    for h in range(means.shape[0]):
+        expected_mean, expected_cov, expected_ll = _dense_update(model, means[h], covs[h], z)
+        assert 0.0 < expected_mean[0] < 1.0                        # no clamping involved
+        np.testing.assert_allclose(ekf.means[h], expected_mean, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(ekf.covs[h], expected_cov, rtol=0,
+                                   atol=1e-10 * np.abs(covs[h]).max())
+        np.testing.assert_array_equal(ekf.covs[h], ekf.covs[h].T)
+        np.testing.assert_allclose(loglik[h], expected_ll, rtol=1e-10)
     np.testing.assert_allclose(ekf.log_weights - before, loglik, rtol=0, atol=1e-12)
+
+
+class _PlainBasis:
+    """The model's basis without ``values_and_derivative`` (a plugin's minimal basis)."""
+
+    def __init__(self, basis):
+        self._basis = basis
+        self.n_basis = basis.n_basis
+
+    def __call__(self, phases):
+        return self._basis(phases)
+
+    def derivative(self, phases):
+        return self._basis.derivative(phases)
+
+
+def test_a_basis_without_values_and_derivative_gives_the_same_filter(model, data):
+    ekf = _interior_filter(model, data)
+    plain = JointEKF.__new__(JointEKF)
+    plain.__dict__.update({**ekf.__dict__, "basis": _PlainBasis(ekf.basis)})
+    z = data.trajectories[44][40, :6]
+    np.testing.assert_allclose(plain.update(z), ekf.update(z), rtol=1e-12)
+    np.testing.assert_allclose(plain.means, ekf.means, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(plain.covs, ekf.covs, rtol=0, atol=1e-14)
 
 
 def test_exact_phase_reduces_to_block_conditioning(model, data):
