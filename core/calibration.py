@@ -103,6 +103,16 @@ class Calibration:
         """
         return self._interpolated(self.scales, phase)
 
+    def scaled(self, covs: np.ndarray, phase: float, *, repeat: int = 1) -> np.ndarray:
+        """``covs`` ``(..., Q r, Q r)`` with each DOF's ``repeat`` rows and columns scaled.
+
+        By the square root of the DOF's variance scale :meth:`at` ``phase``: ``D S D`` with
+        ``D = diag(sqrt(s_d))``, each ``s_d`` repeated ``repeat`` times (1 for trajectories,
+        ``N`` for weights).
+        """
+        root = np.repeat(np.sqrt(self.at(phase)), repeat)
+        return covs * root[:, None] * root[None, :]
+
     def noise_at(self, phase: float) -> np.ndarray:
         """Reading-noise factors ``(Q,)`` after observing up to ``phase``, as :meth:`at`."""
         if self.noise_scales is None:

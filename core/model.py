@@ -656,8 +656,7 @@ class InteractionPrimitives:
         """
         if self.calibration_ is None:
             return covs
-        root = np.repeat(np.sqrt(self.calibration_.at(phase)), repeat)
-        return covs * root[:, None] * root[None, :]
+        return self.calibration_.scaled(covs, phase, repeat=repeat)
 
     def _combined(self, responsibilities: np.ndarray, means: np.ndarray, covs: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray]:

@@ -35,7 +35,7 @@ if TYPE_CHECKING:
     from .model import InteractionPrimitives
     from .prediction import Prediction
 
-__all__ = ["StepContext", "StepResult", "Pipeline", "Session", "Handler"]
+__all__ = ["StepContext", "StepResult", "CommandBand", "Pipeline", "Session", "Handler"]
 
 #: readings beyond this magnitude are rejected (they would overflow the conditioning)
 _MAX_READING = 1e100
@@ -62,6 +62,10 @@ class StepContext:
     command : ndarray, shape (Q,), or None
         Command for the controlled DOFs (the predicted position at the current phase).
     command_cov : ndarray, shape (Q, Q), or None
+        Its covariance, computed when first read (:class:`CommandBand`); a handler may
+        also set it.
+    band : CommandBand or None
+        What ``command_cov`` reads.
     basis_row : ndarray, shape (N,), or None
         Basis at the reading's phase, set by the condition handler.
     halted : bool
@@ -77,11 +81,20 @@ class StepContext:
     z: np.ndarray | None = None
     estimate: PhaseEstimate | None = None
     command: np.ndarray | None = None
-    command_cov: np.ndarray | None = None
+    band: CommandBand | None = None
     basis_row: np.ndarray | None = None
     halted: bool = False
     reason: str | None = None
     extras: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def command_cov(self) -> np.ndarray | None:
+        """The command's covariance ``(Q, Q)`` (computed now if nothing read it before)."""
+        return None if self.band is None else self.band.get()
+
+    @command_cov.setter
+    def command_cov(self, value: np.ndarray | None) -> None:
+        self.band = None if value is None else CommandBand(np.asarray(value, dtype=float))
 
     def halt(self, reason: str) -> None:
         """Stop the chain here; the session holds its last safe command."""
@@ -102,6 +115,8 @@ class StepResult:
         Command for the controlled DOFs; the last safe command while halted (``nan`` before
         any command was issued).
     command_cov : ndarray, shape (Q, Q)
+        The command's covariance, computed the first time it is read (a copy on each
+        read).
     responsibilities : ndarray, shape (K,)
     halted : bool
     reason : str or None
@@ -112,11 +127,50 @@ class StepResult:
     phase: float
     phase_std: float
     command: np.ndarray
-    command_cov: np.ndarray
+    band: CommandBand = field(repr=False, compare=False)
     responsibilities: np.ndarray
     halted: bool
     reason: str | None
     t: float | None
+
+    @property
+    def command_cov(self) -> np.ndarray:
+        """The command's covariance ``(Q, Q)``."""
+        return self.band.get().copy()
+
+
+class CommandBand:
+    """The covariance ``(Q, Q)`` of one step's command, computed the first time it is read.
+
+    A control loop sends the command's mean; its covariance costs more than the mean
+    (``O(K Q M^2)`` against ``O(K Q M N)`` with ``M`` observed weights: on a 16-DOF
+    three-agent model, 0.24 ms of a 2 ms tick), so a step computes it only when
+    ``StepResult.command_cov``, ``Session.last_command_cov`` or a handler's
+    ``context.command_cov`` is read. It is computed from what the step had: the posterior,
+    basis row and calibration of that step, whatever the session does afterwards.
+
+    Parameters
+    ----------
+    value : ndarray, shape (Q, Q), optional
+        The covariance, when it is known already.
+    compute : callable, optional
+        ``compute()`` returns it; called at most once.
+    """
+
+    __slots__ = ("_value", "_compute")
+
+    def __init__(self, value: np.ndarray | None = None,
+                 compute: Callable[[], np.ndarray] | None = None) -> None:
+        if (value is None) == (compute is None):
+            raise ValueError("a CommandBand needs either its value or a compute function")
+        self._value, self._compute = value, compute
+
+    def get(self) -> np.ndarray:
+        """The covariance (computed on the first call, then kept)."""
+        if self._value is None:
+            self._value = self._compute()
+            self._compute = None
+        return self._value
 
 
 class Pipeline:
@@ -337,8 +391,9 @@ class Command(_Handler):
         s = self.session
         target = min(ctx.estimate.phase + s.lookahead, 1.0)
         same = target == ctx.estimate.phase and ctx.basis_row is not None
-        ctx.command, ctx.command_cov = s.command_at(target,
-                                                    basis_row=ctx.basis_row if same else None)
+        phi = ctx.basis_row if same else s.basis_row(target)
+        ctx.command = s.command_mean_at(target, basis_row=phi)
+        ctx.band = s.command_band(target, basis_row=phi)
 
 
 class Safety(_Handler):
@@ -365,7 +420,8 @@ class Issue(_Handler):
     def __call__(self, ctx: StepContext) -> None:
         if ctx.command is not None and not self.session.halted:
             self.session.last_command = ctx.command
-            self.session.last_command_cov = ctx.command_cov
+            self.session.last_band = ctx.band if ctx.band is not None else \
+                CommandBand(np.full((ctx.command.size,) * 2, np.nan))
 
 
 class Session:
@@ -490,7 +546,7 @@ class Session:
         self.reason: str | None = None
         self.last_t: float | None = None
         self.last_command = np.full(self.model.n_controlled_dofs, np.nan)
-        self.last_command_cov = np.full((self.model.n_controlled_dofs,) * 2, np.nan)
+        self.last_band = CommandBand(np.full((self.model.n_controlled_dofs,) * 2, np.nan))
         self.last_estimate = PhaseEstimate(float("nan"), float("nan"))
         self.readings: list[np.ndarray] = []
 
@@ -534,9 +590,13 @@ class Session:
         if self.keep and ctx.z is not None and not ctx.halted:
             self.readings.append(ctx.z)
         est = ctx.estimate or PhaseEstimate(float("nan"), float("nan"))
-        return StepResult(est.phase, est.std, self.last_command.copy(),
-                          self.last_command_cov.copy(), self.responsibilities, self.halted,
-                          self.reason, t)
+        return StepResult(est.phase, est.std, self.last_command.copy(), self.last_band,
+                          self.responsibilities, self.halted, self.reason, t)
+
+    @property
+    def last_command_cov(self) -> np.ndarray:
+        """The covariance ``(Q, Q)`` of :attr:`last_command` (computed when first read)."""
+        return self.last_band.get()
 
     def learn(self, controlled: Any) -> InteractionPrimitives:
         """Add the interaction just run to the model as a demonstration, then start over.
@@ -598,20 +658,34 @@ class Session:
         at the observed phase ``phase - lookahead``. ``basis_row`` (shape ``(N,)``), when
         given, is the basis at ``phase`` already evaluated by the caller.
         """
+        phi = self.basis_row(phase) if basis_row is None else basis_row
+        return _command_moments(self.model, self.model._regression, self.model.calibration_,
+                                self.posterior, phi, max(phase - self.lookahead, 0.0))
+
+    def command_band(self, phase: float, *, basis_row: np.ndarray | None = None
+                     ) -> CommandBand:
+        """The covariance of :meth:`command_at` as a :class:`CommandBand`: computed when read.
+
+        It keeps the session's current posterior, the model's regression and calibration
+        and the basis row, so it is the covariance of this moment whenever it is read.
+        """
         m = self.model
         phi = self.basis_row(phase) if basis_row is None else basis_row
-        means, covs = m._regression.predict_at(phi, self.posterior)
-        covs = m._calibrated(covs, max(phase - self.lookahead, 0.0))
-        return m._combined(self.posterior.responsibilities, means, covs)
+        args = (m, m._regression, m.calibration_, self.posterior, phi,
+                max(phase - self.lookahead, 0.0))
+        return CommandBand(compute=lambda: _command_moments(*args)[1])
 
-    def command_mean_at(self, phase: float) -> np.ndarray:
+    def command_mean_at(self, phase: float, *, basis_row: np.ndarray | None = None
+                        ) -> np.ndarray:
         """The mean ``(Q,)`` of :meth:`command_at` alone, without its covariance's cost.
 
         (The mean of a moment-matched mixture, or the most probable component's under
-        ``prediction="hard"``; the calibration scales only the covariance.)
+        ``prediction="hard"``; the calibration scales only the covariance.) ``basis_row``
+        as for :meth:`command_at`.
         """
         m = self.model
-        means = m._regression.predict_mean_at(self.basis_row(phase), self.posterior)
+        phi = self.basis_row(phase) if basis_row is None else basis_row
+        means = m._regression.predict_mean_at(phi, self.posterior)
         return m._combined_mean(self.posterior.responsibilities, means)
 
     def basis_row(self, phase: float) -> np.ndarray:
@@ -665,3 +739,17 @@ class Session:
                                      np.asarray(rows[-1], dtype=float))
             self.tracker.batch(rows, ph)
             self.last_estimate = PhaseEstimate(float(ph[-1]), 0.0)
+
+
+def _command_moments(model: InteractionPrimitives, regression: Any, calibration: Any,
+                     posterior: Any, phi: np.ndarray, observed_phase: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Mean ``(Q,)`` and covariance ``(Q, Q)`` of the command at the basis row ``phi``.
+
+    :meth:`mixip.gaussian.Regression.predict_at`, the covariance scaled by ``calibration``
+    (or not, when ``None``) at ``observed_phase``, and the model's mixing of the components.
+    """
+    means, covs = regression.predict_at(phi, posterior)
+    if calibration is not None:
+        covs = calibration.scaled(covs, observed_phase)
+    return model._combined(posterior.responsibilities, means, covs)

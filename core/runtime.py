@@ -352,7 +352,7 @@ class Loop:
     def _command(self, now: float, last_reading_at: float, reading_dt: float,
                  stats: LoopStats) -> None:
         session = self.session
-        command, cov = session.last_command, session.last_command_cov
+        command, cov = session.last_command, None       # the band: only when it is logged
         estimate = session.last_estimate
         velocity = estimate.velocity
         if math.isfinite(velocity) and math.isfinite(reading_dt) and reading_dt > 0:
@@ -368,6 +368,8 @@ class Loop:
             robot.command(command[part], self.period)
         stats.commands += 1
         if self.recorder is not None:         # the prediction: the command and its band
+            if cov is None:
+                cov = session.last_command_cov
             std = np.sqrt(np.clip(np.diagonal(cov), 0.0, None))
             self._log("/mixip/command", now, {"t": now, "values": command.tolist(),
                                               "std": std.tolist(), "dt": self.period})

@@ -275,3 +275,49 @@ def test_command_mean_alone_equals_the_command(prediction):
         mean, _ = session.command_at(phase)
         np.testing.assert_allclose(session.command_mean_at(phase), mean, rtol=1e-12,
                                    atol=1e-14)
+
+
+def test_the_command_covariance_is_computed_only_when_read_and_is_its_steps(
+        fitted, handover, monkeypatch):
+    rows, phases, _ = _stream(handover)
+    session = fitted.session()
+    calls = []
+    cls = type(fitted._regression)
+    original = cls.predict_at
+
+    def counted(self, phi, posterior):
+        calls.append(1)
+        return original(self, phi, posterior)
+
+    monkeypatch.setattr(cls, "predict_at", counted)
+    first = session.step(rows[20], phase=phases[20])
+    expected = session.command_at(phases[20])[1]               # this moment's covariance
+    calls.clear()
+    for r, ph in zip(rows[21:40], phases[21:40], strict=True):
+        out = session.step(r, phase=ph)
+    assert calls == []                                         # 20 steps, no covariance
+    np.testing.assert_array_equal(first.command_cov, expected)        # its own step's
+    assert len(calls) == 1
+    first.command_cov[0, 0] = -1.0                             # a copy on each read
+    np.testing.assert_array_equal(first.command_cov, expected)
+    assert len(calls) == 1                                     # computed once
+    np.testing.assert_array_equal(out.command_cov, session.last_command_cov)
+    np.testing.assert_array_equal(out.command_cov, session.command_at(phases[39])[1])
+    with pytest.raises(ValueError, match="a CommandBand needs either its value or a compute"):
+        mixip.pipeline.CommandBand()
+
+
+def test_a_handler_can_set_the_command_covariance(fitted, handover):
+    rows, phases, _ = _stream(handover)
+    session = fitted.session()
+    q = fitted.n_controlled_dofs
+
+    def widen(context):
+        context.command_cov = context.command_cov * 4.0
+
+    widen.name = "widen"
+    session.pipeline.insert(widen, after="strategy")
+    out = session.step(rows[20], phase=phases[20])
+    np.testing.assert_allclose(out.command_cov, 4.0 * session.command_at(phases[20])[1],
+                               rtol=1e-12)
+    assert out.command_cov.shape == (q, q)
