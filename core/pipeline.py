@@ -172,6 +172,10 @@ class CommandBand:
             self._compute = None
         return self._value
 
+    def __reduce__(self) -> tuple:
+        # pickled (or deep-copied) as its value: a step's result can cross processes
+        return (CommandBand, (self.get(),))
+
 
 class Pipeline:
     """An ordered chain of named handlers."""

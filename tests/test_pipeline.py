@@ -1,5 +1,6 @@
 """The online session: pipeline order, halting, user handlers and the thesis names."""
 
+import pickle
 import types
 
 import numpy as np
@@ -305,6 +306,8 @@ def test_the_command_covariance_is_computed_only_when_read_and_is_its_steps(
     np.testing.assert_array_equal(out.command_cov, session.command_at(phases[39])[1])
     with pytest.raises(ValueError, match="a CommandBand needs either its value or a compute"):
         mixip.pipeline.CommandBand()
+    again = pickle.loads(pickle.dumps(session.step(rows[40], phase=phases[40])))
+    np.testing.assert_array_equal(again.command_cov, session.last_command_cov)
 
 
 def test_a_handler_can_set_the_command_covariance(fitted, handover):
