@@ -11,7 +11,8 @@ one reading to the next by ``rho`` (:mod:`mixip.noise`). By default
 (``covariance_floor="cv"``, ``observation_noise=None``, ``noise_correlation=None``)
 ``lambda``, ``c`` and ``rho`` are chosen from :data:`FLOOR_GRID`, :data:`NOISE_SCALE_GRID`
 and :data:`~mixip.noise.CORRELATION_GRID` by K-fold cross-validation of the job the model
-is for: every held-out demonstration is observed up to 30, 50 and 80 % of its length at
+is for, repeated over :data:`CV_REPEATS` assignments of the folds: every held-out
+demonstration is observed up to 30, 50 and 80 % of its length at
 its true phases, the controlled agents' remaining readings are predicted by exact
 conditioning (eq. 3.23-3.26) on the other folds' Gaussian, and the candidate whose worst
 error (geometric mean over the demonstrations) relative to the best at each fraction is
@@ -57,6 +58,10 @@ TIE = 0.01
 #: Floor used when no task has the 6 demonstrations a cross-validation needs.
 FALLBACK_FLOOR = 1e-3
 _MAX_FOLDS = 5
+#: Fold assignments the cross-validation averages over (the first in the given order, the
+#: others shuffled): with one, the choice follows the draw of the folds (on the benchmark
+#: family six other draws changed it on pause and trapezoid, by up to 8 % of the RMSE).
+CV_REPEATS = 3
 #: Demonstrations a task needs to be cross-validated: with fewer, each fold's covariance
 #: rests on 4 or fewer demonstrations and the held-out error cannot tell candidates apart.
 _MIN_TASK = 6
@@ -204,9 +209,10 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
     ``w_o``, to the pseudo-readings ``z = M w_o + e``, ``M = I_P kron R``,
     ``e ~ N(0, alpha I)`` (a sufficient statistic), so the posterior mean of eq. 3.25 is
     ``mu_c + Sigma_co M^T (M Sigma_oo M^T + floor M diag(Sigma_oo) M^T + alpha I)^{-1}
-    (z - M mu_o)``. The floor leaves ``Sigma_co`` unchanged, so ``Sigma_co M^T`` and
-    ``M Sigma_oo M^T`` are formed once per prefix; one eigendecomposition per floor then
-    solves every ``alpha`` (a shift of the eigenvalues).
+    (z - M mu_o)``. The floor leaves ``Sigma_co`` unchanged, so ``Sigma_co M^T``,
+    ``M Sigma_oo M^T`` and ``M diag(Sigma_oo) M^T`` are formed once per prefix, and the
+    systems of every candidate are solved in one stacked call (an LU solve per candidate
+    costs less than an eigendecomposition per floor shared by its six ``alpha``).
 
     Parameters
     ----------
@@ -230,23 +236,26 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
     p = obs_idx.size // n_basis
     q = ctl_idx.size // n_basis
     s_oo = cov[np.ix_(obs_idx, obs_idx)]
-    s_co = cov[np.ix_(ctl_idx, obs_idx)]
-    floor_diag = np.diag(s_oo).copy()
-    mu_o, mu_c = mean[obs_idx], mean[ctl_idx]
+    # M = I_P kron R is block diagonal: its products are taken block by block
+    s_blocks = s_oo.reshape(p, n_basis, p, n_basis).transpose(0, 2, 1, 3)   # (P, P, N, N)
+    s_co = cov[np.ix_(ctl_idx, obs_idx)].reshape(q * n_basis, p, n_basis)
+    floor_diag = np.diag(s_oo).reshape(p, 1, n_basis)
+    mu_o, mu_c = mean[obs_idx].reshape(p, n_basis), mean[ctl_idx]
     out = np.zeros((len(stats), alphas.size, len(stats[0]) if stats else 0))
-    eye_p = np.eye(p)
-    unique, which = np.unique(floors, return_inverse=True)
     for d, demo in enumerate(stats):
         for f, st in enumerate(demo):
-            m = np.kron(eye_p, st.lt)                  # pseudo-readings z = M w_o (eq. 3.21)
-            m_s_m = m @ s_oo @ m.T
-            m_d_m = (m * floor_diag) @ m.T
-            gain_t = s_co @ m.T                        # Sigma_co M^T (eq. 3.25)
-            innov = st.z - m @ mu_o
-            # one eigendecomposition per floor: every alpha is a shift of the eigenvalues
-            vals, vecs = np.linalg.eigh(m_s_m + unique[:, None, None] * m_d_m)
-            proj = np.einsum("uji,j->ui", vecs, innov)[which]          # U^T innov per candidate
-            sol = np.einsum("cij,cj->ci", vecs[which], proj / (vals[which] + alphas[:, None]))
+            r = st.lt                                  # pseudo-readings z = M w_o (eq. 3.21)
+            rank = r.shape[0]
+            k = p * rank
+            m_s_m = (r @ s_blocks @ r.T).transpose(0, 2, 1, 3).reshape(k, k)
+            m_d_m = np.zeros((p, rank, p, rank))       # M diag(Sigma_oo) M^T: block diagonal
+            m_d_m[range(p), :, range(p), :] = (r * floor_diag) @ r.T
+            gain_t = (s_co @ r.T).reshape(q * n_basis, k)                 # Sigma_co M^T
+            innov = st.z - (mu_o @ r.T).ravel()
+            systems = m_s_m + floors[:, None, None] * m_d_m.reshape(k, k)  # (C, K, K)
+            systems.reshape(alphas.size, k * k)[:, ::k + 1] += alphas[:, None]
+            sol = np.linalg.solve(systems, np.broadcast_to(innov[:, None],
+                                                           (alphas.size, k, 1)))[..., 0]
             w_c = (mu_c + sol @ gain_t.T).reshape(alphas.size, q, n_basis)
             sq = (np.einsum("jqa,ab,jqb->j", w_c, st.g_r, w_c)
                   - 2.0 * np.einsum("jqa,qa->j", w_c, st.b_r) + st.yy)
@@ -265,7 +274,8 @@ def cross_validated_regularisation(trajectories: Sequence[np.ndarray], weights: 
                                    ) -> RegularisationChoice:
     """Choose the covariance floor and the observation noise by held-out prediction error.
 
-    K-fold (at most 5, stratified by task) cross-validation: each held-out demonstration
+    K-fold (at most 5, stratified by task) cross-validation, repeated over
+    :data:`CV_REPEATS` fold assignments: each held-out demonstration
     is observed up to 30, 50 and 80 % at its true phases and its remaining controlled
     readings are predicted by exact conditioning on the other folds' Gaussian with
     ``alpha = scale * residual_noise`` and AR(1) noise of correlation ``rho``
@@ -302,7 +312,8 @@ def cross_validated_regularisation(trajectories: Sequence[np.ndarray], weights: 
         :data:`FALLBACK_FLOOR`, a scale of 1 and white noise (or the single candidates
         given).
     rng : Generator, optional
-        Shuffles the fold assignment (default: a fixed order).
+        Shuffles every fold assignment (default: the first in the demonstrations' order,
+        the others by the fixed seeds 1, 2, ...).
 
     Returns
     -------
@@ -336,27 +347,37 @@ def _cross_validate(trajectories: Sequence[np.ndarray], weights: np.ndarray, bas
         return RegularisationChoice(floor, scale, rho, np.array([floor]), np.array([scale]),
                                     np.array([rho]), nan)
     n_folds = min(_MAX_FOLDS, min(int(np.sum(groups == lab)) for lab in labels))
-    order = np.arange(n) if rng is None else rng.permutation(n)
-    folds = np.full(n, -1)
-    for lab in labels:                         # stratified: every task in every fold
-        members = order[groups[order] == lab]
-        folds[members] = np.arange(members.size) % n_folds
     obs_idx = (np.asarray(obs_dofs)[:, None] * n_basis + np.arange(n_basis)).ravel()
     ctl_idx = (np.asarray(ctl_dofs)[:, None] * n_basis + np.arange(n_basis)).ravel()
     max_scored = max(40, _SCORE_BUDGET // obs_idx.size ** 3)
     per_fold = max(1, max_scored // (n_folds * len(labels)))
     splits = []            # (mean, covariance) of the training part, held-out indices
-    for k in range(n_folds):
-        for lab in labels:
-            train = weights[(folds != k) & (groups == lab)]
-            splits.append((train.mean(axis=0), regularised_covariance(train, 0.0),
-                           np.flatnonzero((folds == k) & (groups == lab))[:per_fold]))
+    for repeat in range(CV_REPEATS):
+        if rng is not None:
+            order = rng.permutation(n)
+        else:
+            order = np.arange(n) if repeat == 0 else np.random.default_rng(repeat).permutation(n)
+        folds = np.full(n, -1)
+        for lab in labels:                     # stratified: every task in every fold
+            members = order[groups[order] == lab]
+            folds[members] = np.arange(members.size) % n_folds
+        for k in range(n_folds):
+            for lab in labels:
+                train = weights[(folds != k) & (groups == lab)]
+                splits.append((train.mean(axis=0), regularised_covariance(train, 0.0),
+                               np.flatnonzero((folds == k) & (groups == lab))[:per_fold]))
+    stats_of: dict[tuple[int, float], list] = {}   # a demonstration's prefixes, per rho
+
+    def prefixes(i: int, rho: float) -> list:
+        if (i, rho) not in stats_of:
+            stats_of[(i, rho)] = prefix_stats(trajectories[i], basis, obs_dofs, ctl_dofs,
+                                              correlation=rho)
+        return stats_of[(i, rho)]
 
     def held_out_errors(rho: float, grid_f: np.ndarray, grid_s: np.ndarray) -> np.ndarray:
         per_demo = []
         for mean, cov, test in splits:
-            stats = [prefix_stats(trajectories[i], basis, obs_dofs, ctl_dofs,
-                                  correlation=rho) for i in test]
+            stats = [prefixes(int(i), rho) for i in test]
             per_demo.append(prefix_prediction_errors(
                 mean, cov, stats, obs_idx, ctl_idx, grid_s * residual_noise, grid_f))
         # the geometric mean over demonstrations: one bad demonstration does not decide

@@ -12,6 +12,7 @@ from mixip.noise import CORRELATION_GRID
 from mixip.plugins.bases import GaussianBasis
 from mixip.plugins.mixtures import GaussianWeights
 from mixip.regularisation import (
+    CV_REPEATS,
     FALLBACK_FLOOR,
     FLOOR_GRID,
     FRACTIONS,
@@ -102,6 +103,33 @@ def test_cross_validation_is_on_the_grid_and_deterministic():
     assert score[chosen] <= score.min() + np.log(1.01)
     tied = score <= score.min() + np.log(1.01)
     assert a.correlation == a.correlations[tied].min()   # the simplest of the tied
+
+
+def test_the_errors_are_over_three_fold_assignments():
+    """Every white-noise candidate's error: the geometric mean over the held-out prefixes
+    of the three assignments of :data:`CV_REPEATS` (the given order, seeds 1 and 2)."""
+    train, basis, wfit, obs, ctl = _problem(n_demos=15)
+    trajs, w = list(train), wfit.weights
+    choice = cross_validated_regularisation(trajs, w, basis, obs, ctl, 1e-4)
+    assert CV_REPEATS == 3
+    white = choice.correlations == 0.0
+    n_b, n = basis.n_basis, len(trajs)
+    obs_idx = (obs[:, None] * n_b + np.arange(n_b)).ravel()
+    ctl_idx = (ctl[:, None] * n_b + np.arange(n_b)).ravel()
+    orders = [np.arange(n), np.random.default_rng(1).permutation(n),
+              np.random.default_rng(2).permutation(n)]
+    per_demo = []
+    for order in orders:
+        folds = np.empty(n, dtype=int)
+        folds[order] = np.arange(n) % 5
+        for k in range(5):
+            train_w = w[folds != k]
+            stats = [prefix_stats(trajs[i], basis, obs, ctl) for i in np.flatnonzero(folds == k)]
+            per_demo.append(prefix_prediction_errors(
+                train_w.mean(axis=0), regularised_covariance(train_w, 0.0), stats, obs_idx,
+                ctl_idx, choice.noise_scales[white] * 1e-4, choice.floors[white]))
+    expected = np.exp(np.mean(np.log(np.concatenate(per_demo)), axis=0))
+    np.testing.assert_allclose(choice.errors[white], expected, rtol=1e-9)   # tiny: 1e-12 max
 
 
 def test_tasks_too_small_to_cross_validate_get_the_fallback():
