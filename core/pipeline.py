@@ -143,8 +143,9 @@ class CommandBand:
     """The covariance ``(Q, Q)`` of one step's command, computed the first time it is read.
 
     A control loop sends the command's mean; its covariance costs more than the mean
-    (``O(K Q M^2)`` against ``O(K Q M N)`` with ``M`` observed weights: on a 16-DOF
-    three-agent model, 0.24 ms of a 2 ms tick), so a step computes it only when
+    (``O(K Q M^2)`` against ``O(K Q M N)`` with ``M`` observed weights: with the 18
+    controlled DOFs of the three-agent ``brigade`` scene, a true-phase step took 142-224 µs
+    without it and 299-348 µs with it), so a step computes it only when
     ``StepResult.command_cov``, ``Session.last_command_cov`` or a handler's
     ``context.command_cov`` is read. It is computed from what the step had: the posterior,
     basis row and calibration of that step, whatever the session does afterwards.
