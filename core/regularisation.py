@@ -60,7 +60,7 @@ FALLBACK_FLOOR = 1e-3
 _MAX_FOLDS = 5
 #: Fold assignments the cross-validation averages over (the first in the given order, the
 #: others shuffled): with one, the choice follows the draw of the folds (on the benchmark
-#: family six other draws changed it on pause and trapezoid, by up to 8 % of the RMSE).
+#: family five other draws changed it on pause and trapezoid, by up to 8 % of the RMSE).
 CV_REPEATS = 3
 #: Demonstrations a task needs to be cross-validated: with fewer, each fold's covariance
 #: rests on 4 or fewer demonstrations and the held-out error cannot tell candidates apart.
