@@ -48,8 +48,12 @@ Rows (``--mixip-phase`` chooses mixip's phase estimators):
 Data sets: the members of :func:`mixip.family.benchmark_family` and the recorded sets of
 :data:`RECORDED` under ``--data``: the UR5 reach (``ur5-reach``: ``coppelia_ur5_reach``, 150
 training demonstrations, rest rows trimmed) and the handwritten strokes
-(``handwritten-2d``: ``handwritten_2d``, x observed and y predicted, 80 training). Peers
-that cannot be imported and data that is absent are skipped with a printed reason.
+(``handwritten-2d``: ``handwritten_2d``, x observed and y predicted, 80 training). A
+recorded set is split once per block of held-out demonstrations (four splits of the 200
+reaches, five of the 100 strokes), so that every recording is held out once and the
+scores pool all splits (:func:`load_sets`; ``--one-split`` holds out the last block
+only). Peers that cannot be imported and data that is absent are skipped with a printed
+reason.
 
 Run ``python benchmarks/peers.py --help`` for the options.
 """
@@ -121,6 +125,9 @@ class BenchSet:
         Name of the observed agent.
     n_observed : int
         Number of observed DOFs (the first columns).
+    rotation, n_rotations : int
+        Which of the set's splits this is: a recorded set is split ``n_rotations`` times,
+        each time holding out another block of its demonstrations (:func:`load_sets`).
     """
 
     name: str
@@ -129,6 +136,8 @@ class BenchSet:
     test: list[np.ndarray]
     observed: str
     n_observed: int
+    rotation: int = 0
+    n_rotations: int = 1
 
     @property
     def n_dofs(self) -> int:
@@ -152,24 +161,37 @@ def all_set_names() -> list[str]:
 
 
 def load_sets(names: Sequence[str], n_test: int, data_dir: Path | None = None,
-              say: Callable[[str], None] = print) -> tuple[list[BenchSet], dict[str, str]]:
+              say: Callable[[str], None] = print, rotate: bool = True
+              ) -> tuple[list[BenchSet], dict[str, str]]:
     """Build the data sets ``names``.
+
+    A recorded set of ``n`` demonstrations with ``n_train`` for training is cut into
+    ``n // (n - n_train)`` consecutive blocks of ``n - n_train`` (the UR5 reaches: four of
+    50, the strokes: five of 20). With ``rotate`` each block is held out in turn, the
+    model trained on the other demonstrations in their recorded order, so that every
+    demonstration is held out once: one split's 50 reaches are too few (the median RMSE
+    at 80 % observed of one model ranged over 0.013-0.024 from block to block, and which
+    library was ahead changed with it). Without ``rotate`` only the last block is held
+    out, trained on the first ``n_train``.
 
     Parameters
     ----------
     names : sequence of str
         Family member names and/or the names of :data:`RECORDED`.
     n_test : int
-        Largest number of held-out demonstrations per set.
+        Largest number of held-out demonstrations per set, and per split of a recorded set.
     data_dir : Path, optional
         Folder holding the recorded sets' folders (default ``../shared/data`` beside the
         repo).
     say : callable
         Receives the reason of each skipped set.
+    rotate : bool
+        Split each recorded set once per block (default) or once.
 
     Returns
     -------
     sets : list of BenchSet
+        A recorded set's splits follow one another, ``rotation`` 0, 1, ...
     skipped : dict
         Set name -> reason it was left out.
     """
@@ -200,9 +222,15 @@ def load_sets(names: Sequence[str], n_test: int, data_dir: Path | None = None,
                              f"than {n_train}")
             say(f"skipping data set {name}: {skipped[name]}")
             continue
-        test = [np.asarray(demos[i]) for i in range(n_train, min(len(demos), n_train + n_test))]
-        sets.append(BenchSet(name, description, demos.subset(range(n_train)), test,
-                             agents[0][0], agents[0][1]))
+        block = len(demos) - n_train
+        n_blocks = len(demos) // block
+        starts = [r * block for r in range(n_blocks)] if rotate else [n_train]
+        for r, start in enumerate(starts):
+            held = range(start, min(start + block, start + n_test))
+            train = [i for i in range(len(demos)) if not start <= i < start + block][:n_train]
+            sets.append(BenchSet(name, description, demos.subset(train),
+                                 [np.asarray(demos[i]) for i in held], agents[0][0],
+                                 agents[0][1], r, len(starts)))
     return sets, skipped
 
 
@@ -745,47 +773,70 @@ def _build_methods(modules: dict[str, Any], mixip_phase: Sequence[str],
     return methods
 
 
-def _run_set(bset: BenchSet, methods: list[Method], say: Callable[[str], None]
+def _run_set(splits: Sequence[BenchSet], methods: list[Method], say: Callable[[str], None]
              ) -> dict[str, Any]:
-    """Fit every method on ``bset`` and stream its held-out demonstrations interleaved."""
-    fit_s: dict[str, float] = {}
-    for method in methods:
-        t0 = time.perf_counter()
-        method.fit(bset)
-        fit_s[method.key] = time.perf_counter() - t0
-        say(f"[{bset.name}] fitted {method.label} in {fit_s[method.key]:.2f} s")
+    """Fit every method on each split of one set and stream its held-out demonstrations.
+
+    Each split's held-out demonstrations are streamed interleaved (the order of the
+    methods rotates from one demonstration to the next); the scores of all splits are
+    pooled, so a set split ``n`` times reports each method over every held-out
+    demonstration of every split.
+    """
+    fit_s: dict[str, list[float]] = {m.key: [] for m in methods}
     scores: dict[str, list[dict[str, list[float]]]] = {m.key: [] for m in methods}
     steps: dict[str, list[int]] = {m.key: [] for m in methods}
     halted: dict[str, list[str]] = {m.key: [] for m in methods}
-    t_set = time.perf_counter()
-    for j, traj in enumerate(bset.test):
-        truth = np.linspace(0.0, 1.0, len(traj))
-        stops = _stops(len(traj))
-        shift = j % len(methods)
-        for method in methods[shift:] + methods[:shift]:   # rotate the order per demo
-            res = method.run(traj, truth, stops)
-            scores[method.key].append(_score(traj, stops, res, method.noise,
-                                             bset.n_observed, truth))
-            steps[method.key] += res.step_ns
-            if res.halted:
-                halted[method.key].append(f"demo {j}: {res.halted}")
-                say(f"[{bset.name}] {method.label} halted on demo {j}: {res.halted}")
-        say(f"[{bset.name}] demo {j + 1}/{len(bset.test)} ({len(traj)} rows) done, "
-            f"{time.perf_counter() - t_set:.1f} s")
+    noises: dict[str, list[Any]] = {m.key: [] for m in methods}
+    notes: dict[str, list[dict[str, Any]]] = {m.key: [] for m in methods}
+    first = splits[0]
+    tag = first.name
+    n_done = 0
+    for bset in splits:
+        if bset.n_rotations > 1:
+            tag = f"{bset.name} split {bset.rotation + 1}/{bset.n_rotations}"
+        for method in methods:
+            t0 = time.perf_counter()
+            method.fit(bset)
+            fit_s[method.key].append(time.perf_counter() - t0)
+            noises[method.key].append(np.asarray(method.noise).tolist())
+            notes[method.key].append(dict(method.notes))
+            say(f"[{tag}] fitted {method.label} in {fit_s[method.key][-1]:.2f} s")
+        t_set = time.perf_counter()
+        for j, traj in enumerate(bset.test):
+            truth = np.linspace(0.0, 1.0, len(traj))
+            stops = _stops(len(traj))
+            shift = (n_done + j) % len(methods)
+            for method in methods[shift:] + methods[:shift]:   # rotate the order per demo
+                res = method.run(traj, truth, stops)
+                scores[method.key].append(_score(traj, stops, res, method.noise,
+                                                 bset.n_observed, truth))
+                steps[method.key] += res.step_ns
+                if res.halted:
+                    where = (f"split {bset.rotation + 1} demo {j}" if bset.n_rotations > 1
+                             else f"demo {j}")
+                    halted[method.key].append(f"{where}: {res.halted}")
+                    say(f"[{tag}] {method.label} halted on demo {j}: {res.halted}")
+            say(f"[{tag}] demo {j + 1}/{len(bset.test)} ({len(traj)} rows) done, "
+                f"{time.perf_counter() - t_set:.1f} s")
+        n_done += len(bset.test)
     rows = {}
     for m in methods:
+        one = len(splits) == 1
         rows[m.key] = {"label": m.label, "library": m.library,
-                       "estimates_phase": m.estimates_phase, "fit_s": fit_s[m.key],
-                       "noise": np.asarray(m.noise).tolist(), "notes": m.notes,
+                       "estimates_phase": m.estimates_phase,
+                       "fit_s": float(np.mean(fit_s[m.key])),
+                       "noise": noises[m.key][0] if one else noises[m.key],
+                       "notes": notes[m.key][0] if one else notes[m.key],
                        **_summarise(scores[m.key], steps[m.key], halted[m.key])}
     ref = rows[REFERENCE]
     for row in rows.values():
         row["rmse_ratio"] = [a / b for a, b in zip(row["rmse_median"], ref["rmse_median"],
                                                    strict=True)]
         row["time_ratio"] = row["us_per_reading"] / ref["us_per_reading"]
-    return {"name": bset.name, "description": bset.description, "n_train": len(bset.train),
-            "n_test": len(bset.test), "test_lengths": [len(t) for t in bset.test],
-            "rows": rows}
+    return {"name": first.name, "description": first.description,
+            "n_train": len(first.train), "n_test": sum(len(b.test) for b in splits),
+            "n_splits": len(splits),
+            "test_lengths": [len(t) for b in splits for t in b.test], "rows": rows}
 
 
 def _checks(result: dict[str, Any], mixip_phase: Sequence[str]) -> dict[str, Any]:
@@ -811,7 +862,7 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
         data_dir: Path | str | None = None, mixip_phase: Sequence[str] = ("bip", "particle"),
         intprim_noise: Sequence[float] = (1.0, 4.0, 16.0),
         intprim_path: Path | str | None = None, blas_threads: int | None = 1,
-        calibration: str | None = None,
+        calibration: str | None = None, rotate: bool = True,
         progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the benchmark and return every number.
 
@@ -838,6 +889,9 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
         products of a per-reading update, on every library alike.
     calibration : {None, "cv"}
         The mixip rows' ``calibration`` (their band; the mean is the same).
+    rotate : bool
+        Hold out every block of a recorded set in turn (:func:`load_sets`; default), or
+        only its last block. ``quick`` holds out one block.
     progress : callable, optional
         Receives progress lines (default: stderr).
 
@@ -867,14 +921,18 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
     results, checks = [], {}
     with limiter:
         bsets, set_reasons = load_sets(names, n_test, None if data_dir is None
-                                       else Path(data_dir), say)
+                                       else Path(data_dir), say, rotate=rotate and not quick)
+        grouped: dict[str, list[BenchSet]] = {}
         for bset in bsets:
+            grouped.setdefault(bset.name, []).append(bset)
+        for name, splits in grouped.items():
             methods = _build_methods(modules, mixip_phase, intprim_noise, quick, calibration)
-            say(f"[{bset.name}] {len(bset.train)} training, {len(bset.test)} held-out, "
+            say(f"[{name}] {len(splits)} split(s) of {len(splits[0].train)} training, "
+                f"{sum(len(b.test) for b in splits)} held-out in all, "
                 f"methods: {', '.join(m.label for m in methods)}")
-            result = _run_set(bset, methods, say)
+            result = _run_set(splits, methods, say)
             results.append(result)
-            checks[bset.name] = _checks(result, mixip_phase)
+            checks[name] = _checks(result, mixip_phase)
     versions = {"python": platform.python_version(), "numpy": np.__version__,
                 "mixip": getattr(mixip, "__version__", "?")}
     with contextlib.suppress(Exception):
@@ -883,7 +941,7 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
             "skipped": {"peers": peer_reasons, "sets": set_reasons},
             "settings": {"n_test": n_test, "quick": quick, "mixip_phase": list(mixip_phase),
                          "intprim_noise": list(intprim_noise), "blas_threads": blas_threads,
-                         "calibration": calibration,
+                         "calibration": calibration, "rotate": rotate and not quick,
                          "n_basis": N_BASIS, "machine": platform.machine(),
                          "versions": versions},
             "elapsed_s": time.perf_counter() - t_start}
@@ -921,9 +979,12 @@ def format_report(result: dict[str, Any]) -> str:
             f"{'50':>5} {'80':>5} | {'cover 30':>8} {'50':>5} {'80':>5} | {'us/read':>8} | "
             f"{'RMSE/mixip 30':>13} {'50':>5} {'80':>5} | {'time/mixip':>10}")
     for res in result["sets"]:
-        lines += ["", f"== {res['name']}: {res['description']} ({res['n_train']} training, "
-                      f"{res['n_test']} held-out, lengths {min(res['test_lengths'])}-"
-                      f"{max(res['test_lengths'])})", head, "-" * len(head)]
+        splits = res.get("n_splits", 1)
+        split_text = f"{splits} splits of " if splits > 1 else ""
+        lines += ["", f"== {res['name']}: {res['description']} ({split_text}"
+                      f"{res['n_train']} training, {res['n_test']} held-out in all, lengths "
+                      f"{min(res['test_lengths'])}-{max(res['test_lengths'])})", head,
+                  "-" * len(head)]
         for row in res["rows"].values():
             r, pe, cv, rr = (row["rmse_median"], row["phase_error_mean"], row["coverage"],
                              row["rmse_ratio"])
@@ -938,11 +999,16 @@ def format_report(result: dict[str, Any]) -> str:
             if row["halted"]:
                 lines.append(f"{'':<16} halted on {len(row['halted'])} demo(s): "
                              f"{row['halted'][0]}")
-        notes = [f"{row['label']}: noise x{row['notes']['multiplier']:g}"
-                 for row in res["rows"].values() if "multiplier" in row["notes"]]
+        def per_split(row: dict[str, Any]) -> list[dict[str, Any]]:
+            return row["notes"] if isinstance(row["notes"], list) else [row["notes"]]
+
+        notes = ["{}: noise x{}".format(row["label"], "/".join(
+                     f"{n['multiplier']:g}" for n in per_split(row)))
+                 for row in res["rows"].values() if "multiplier" in per_split(row)[0]]
         promp = res["rows"].get("promp-known")
         if promp is not None:
-            rows_used = promp["notes"].get("imitate_rows")
+            rows_used = max((n.get("imitate_rows") for n in per_split(promp)),
+                            key=lambda v: -1 if v is None else v)
             notes.append("ProMP imitate on " + ("all rows" if rows_used is None
                                                  else f"<= {rows_used} rows per demo"))
         if notes:
@@ -1014,6 +1080,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="BLAS threads during the run (0: leave alone; default 1)")
     parser.add_argument("--calibration", choices=("none", "cv"), default="none",
                         help="calibration of the mixip rows' band (default none)")
+    parser.add_argument("--one-split", action="store_true",
+                        help="recorded sets: hold out only their last block of demonstrations "
+                             "(default: every block in turn)")
     parser.add_argument("--json", type=Path, default=None, help="write every number here")
     args = parser.parse_args(argv)
 
@@ -1025,7 +1094,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                  intprim_noise=[float(v) for v in split(args.intprim_noise) or ["16"]],
                  intprim_path=args.intprim_path,
                  blas_threads=args.blas_threads if args.blas_threads > 0 else None,
-                 calibration=None if args.calibration == "none" else args.calibration)
+                 calibration=None if args.calibration == "none" else args.calibration,
+                 rotate=not args.one_split)
     print(format_report(result))
     if args.json is not None:
         args.json.write_text(json.dumps(_jsonable(result), indent=1))

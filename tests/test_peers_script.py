@@ -84,3 +84,48 @@ def test_absent_recorded_data_is_skipped(peers, tmp_path):
     sets, skipped = peers.load_sets([peers.UR5], 2, tmp_path, say=lambda _msg: None)
     assert sets == []
     assert "not found" in skipped[peers.UR5]
+
+
+def _fake_recorded(peers, monkeypatch, tmp_path, n_files=8, n_train=6):
+    """A recorded set of ``n_files`` two-arm demonstrations, ``n_train`` for training."""
+    import numpy as np
+
+    folder = tmp_path / "reach"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(n_files):
+        t = np.linspace(0.0, 1.0, 40 + i)[:, None]
+        goal = rng.normal(size=(1, 4))
+        rows = np.hstack([t * goal[:, :2], t * t * goal[:, 2:]]) + i * 1e-3
+        np.savetxt(folder / f"demo_{i:03d}.csv", rows, delimiter=",")
+    spec = ("reach", (("lead", 2), ("follow", 2)), n_train, None, "fake reaches")
+    monkeypatch.setitem(peers.RECORDED, peers.UR5, spec)
+    return folder
+
+
+def test_recorded_sets_hold_out_every_block_once(peers, monkeypatch, tmp_path):
+    _fake_recorded(peers, monkeypatch, tmp_path)
+    sets, skipped = peers.load_sets([peers.UR5], 100, tmp_path, say=lambda _msg: None)
+    assert skipped == {}
+    assert [(b.rotation, b.n_rotations) for b in sets] == [(0, 4), (1, 4), (2, 4), (3, 4)]
+    held = [len(t) for b in sets for t in b.test]
+    assert sorted(held) == [40 + i for i in range(8)]         # each recording once
+    for b in sets:
+        train = {len(t) for t in b.trajectories}
+        assert len(b.train) == 6 and not train & {len(t) for t in b.test}
+    (one,) = peers.load_sets([peers.UR5], 100, tmp_path, say=lambda _msg: None,
+                             rotate=False)[0]
+    assert [len(t) for t in one.test] == [46, 47] and len(one.train) == 6
+
+
+def test_the_scores_of_all_splits_are_pooled(peers, monkeypatch, tmp_path):
+    _fake_recorded(peers, monkeypatch, tmp_path)
+    sets, _ = peers.load_sets([peers.UR5], 1, tmp_path, say=lambda _msg: None)
+    result = peers._run_set(sets, [peers.MixipKnown()], lambda _msg: None)
+    assert result["n_splits"] == 4 and result["n_test"] == 4
+    assert result["test_lengths"] == [40, 42, 44, 46]
+    row = result["rows"]["mixip-known"]
+    assert len(row["per_demo"]) == 4 and len(row["noise"]) == 4
+    assert "4 splits of 6 training, 4 held-out in all" in peers.format_report(
+        {"skipped": {"peers": {}, "sets": {}}, "sets": [result], "checks": {},
+         "settings": {"mixip_phase": []}, "elapsed_s": 0.0})
