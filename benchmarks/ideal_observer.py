@@ -28,10 +28,11 @@ How the posterior is computed (exact up to the quadratures noted):
   ``r_F + s_F(t) g(x)``, with its reaction delay (``U(0, 0.2)``) a 40-point midpoint rule.
 
 Two predictions are scored: ``ideal unknown`` (the clock marginalised: the phase is not
-known) and ``ideal known T`` (the length given, which is what the true phase tells; the
-rests, pause and skew still marginalised). Both beside mixip's true-phase oracle (the
-model ``benchmarks/peers.py`` fits), on the same held-out demonstrations, with the
-observed fractions of ``benchmarks/peers.py``.
+known; its posterior mean phase is scored too, and the runs where it is more than
+:data:`LOST` off are counted) and ``ideal known T`` (the length given, which is what the
+true phase tells; the rests, pause and skew still marginalised). Both beside mixip's
+true-phase oracle (the model ``benchmarks/peers.py`` fits), on the same held-out
+demonstrations, with the observed fractions of ``benchmarks/peers.py``.
 
 Run ``python benchmarks/ideal_observer.py --help`` for the options.
 """
@@ -56,6 +57,8 @@ N_BASIS = 15
 START_STD = 0.02
 N_SKEW = 41
 N_DELAY = 40
+#: a phase error above this loses the phase (the issue's criterion)
+LOST = 0.2
 #: theta whose log posterior is this far below the best are dropped (weight < 1e-13)
 LOG_CUT = 30.0
 
@@ -289,6 +292,9 @@ def run(names: Sequence[str], n_test: int, n_samples: int, say=print) -> dict[st
         result[member.name] = {k: v.tolist() for k, v in med.items()}
         result[member.name]["per_demo"] = scores
         result[member.name]["phase_error_mean"] = np.mean(phase_errors, axis=0).tolist()
+        result[member.name]["phase_errors"] = phase_errors
+        lost = (np.array(phase_errors) > LOST).sum(axis=0)
+        result[member.name]["lost"] = lost.tolist()
         ref = med["mixip known"]
         say(f"{member.name:16s} " + "  ".join(
             f"{k} " + " ".join(f"{a:.4f}" for a in med[k]) for k in scores))
@@ -297,7 +303,8 @@ def run(names: Sequence[str], n_test: int, n_samples: int, say=print) -> dict[st
             + "   ideal known T / mixip known: "
             + " ".join(f"{a / b:.3f}" for a, b in zip(med["ideal known T"], ref, strict=True))
             + "   ideal phase error: " + " ".join(
-                f"{e:.3f}" for e in result[member.name]["phase_error_mean"]))
+                f"{e:.3f}" for e in result[member.name]["phase_error_mean"])
+            + f"   runs with a phase error > {LOST}: " + " ".join(str(v) for v in lost))
     return result
 
 

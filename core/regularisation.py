@@ -41,7 +41,8 @@ from .noise import CORRELATION_GRID, whiten
 from .validation import check_positive_float
 
 __all__ = ["FLOOR_GRID", "NOISE_SCALE_GRID", "FRACTIONS", "FALLBACK_FLOOR", "TIE",
-           "PrefixStats", "RegularisationChoice", "check_floor", "cross_validated_regularisation",
+           "PrefixStats", "RegularisationChoice", "check_floor", "covariance_factor",
+           "cross_validated_regularisation",
            "prefix_prediction_errors", "prefix_stats", "regularised_covariance",
            "resolved_floor"]
 
@@ -199,10 +200,23 @@ def prefix_stats(traj: np.ndarray, basis: Any, obs_dofs: np.ndarray, ctl_dofs: n
     return out
 
 
+def covariance_factor(weights: np.ndarray) -> tuple[np.ndarray, float]:
+    """The factor and jitter of :func:`regularised_covariance` at floor 0.
+
+    Returns ``(X, eps)`` with ``X = (W - mean)^T / sqrt(n - 1)``, shape ``(n_weights,
+    n_demos)``, and ``eps = 1e-10 * mean(diag(X X^T))``, so that
+    ``regularised_covariance(weights, 0) = X X^T + eps I`` (to rounding).
+    """
+    n = weights.shape[0]
+    factor = (weights - weights.mean(axis=0)).T / np.sqrt(max(n - 1, 1))
+    eps = 1e-10 * max(float(np.einsum("ij,ij->", factor, factor)) / factor.shape[0], 1e-300)
+    return factor, eps
+
+
 def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
                              stats: list[list[PrefixStats]], obs_idx: np.ndarray,
-                             ctl_idx: np.ndarray, alphas: np.ndarray, floors: np.ndarray
-                             ) -> np.ndarray:
+                             ctl_idx: np.ndarray, alphas: np.ndarray, floors: np.ndarray,
+                             factor: tuple[np.ndarray, float] | None = None) -> np.ndarray:
     """Squared error of the predicted remaining controlled readings, per candidate.
 
     The prefix ``Y_p = Phi_p W_o + E`` is equivalent, for every Gaussian prior over
@@ -213,6 +227,15 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
     ``M Sigma_oo M^T`` and ``M diag(Sigma_oo) M^T`` are formed once per prefix, and the
     systems of every candidate are solved in one stacked call (an LU solve per candidate
     costs less than an eigendecomposition per floor shared by its six ``alpha``).
+
+    With ``factor = (X, eps)`` (:func:`covariance_factor` of the ``n_f`` training
+    demonstrations: ``cov = X X^T + eps I``) and fewer demonstrations than pseudo-readings
+    (``2 n_f <= P r``) the systems are solved in the demonstrations' coordinates instead: with
+    ``A = M X_o`` and the block-diagonal ``B = M (floor diag(Sigma_oo) + eps I) M^T +
+    alpha I``, the push-through identity ``A^T (A A^T + B)^{-1} = (I + A^T B^{-1}
+    A)^{-1} A^T B^{-1}`` gives the mean ``mu_c + X_c y``, ``y = (I + A^T B^{-1} A)^{-1}
+    A^T B^{-1} (z - M mu_o)``: ``P`` solves of size ``r`` and one of size ``n_f`` per
+    candidate instead of one of size ``P r``, the same numbers to rounding.
 
     Parameters
     ----------
@@ -225,6 +248,8 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
         Weight indices of the observed and controlled DOFs.
     alphas, floors : ndarray, shape (n_candidates,)
         Observation noise variance (eq. 3.22) and relative floor of each candidate.
+    factor : tuple (ndarray, shape (D N, n_f), float), optional
+        ``cov``'s factor and jitter, when ``cov`` is a sample covariance at floor 0.
 
     Returns
     -------
@@ -242,25 +267,66 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
     floor_diag = np.diag(s_oo).reshape(p, 1, n_basis)
     mu_o, mu_c = mean[obs_idx].reshape(p, n_basis), mean[ctl_idx]
     out = np.zeros((len(stats), alphas.size, len(stats[0]) if stats else 0))
+    if factor is not None:
+        x_o = factor[0][obs_idx].reshape(p, n_basis, -1)              # (P, N, n_f)
+        x_c_t = np.ascontiguousarray(factor[0][ctl_idx].T)             # (n_f, Q N)
     for d, demo in enumerate(stats):
         for f, st in enumerate(demo):
             r = st.lt                                  # pseudo-readings z = M w_o (eq. 3.21)
             rank = r.shape[0]
             k = p * rank
+            innov = st.z - (mu_o @ r.T).ravel()
+            if factor is not None and 2 * x_o.shape[2] <= k:
+                w_c = _low_rank_means(r, x_o, x_c_t, factor[1], floor_diag, innov, mu_c,
+                                      alphas, floors).reshape(alphas.size, q, n_basis)
+                out[d, :, f] = _remaining_error(w_c, st)
+                continue
             m_s_m = (r @ s_blocks @ r.T).transpose(0, 2, 1, 3).reshape(k, k)
             m_d_m = np.zeros((p, rank, p, rank))       # M diag(Sigma_oo) M^T: block diagonal
             m_d_m[range(p), :, range(p), :] = (r * floor_diag) @ r.T
             gain_t = (s_co @ r.T).reshape(q * n_basis, k)                 # Sigma_co M^T
-            innov = st.z - (mu_o @ r.T).ravel()
             systems = m_s_m + floors[:, None, None] * m_d_m.reshape(k, k)  # (C, K, K)
             systems.reshape(alphas.size, k * k)[:, ::k + 1] += alphas[:, None]
             sol = np.linalg.solve(systems, np.broadcast_to(innov[:, None],
                                                            (alphas.size, k, 1)))[..., 0]
             w_c = (mu_c + sol @ gain_t.T).reshape(alphas.size, q, n_basis)
-            sq = (np.einsum("jqa,ab,jqb->j", w_c, st.g_r, w_c)
-                  - 2.0 * np.einsum("jqa,qa->j", w_c, st.b_r) + st.yy)
-            out[d, :, f] = sq / st.count
+            out[d, :, f] = _remaining_error(w_c, st)
     return out
+
+
+def _remaining_error(w_c: np.ndarray, st: PrefixStats) -> np.ndarray:
+    """Mean squared error of the remaining readings for controlled weights ``(C, Q, N)``."""
+    sq = (np.einsum("jqa,ab,jqb->j", w_c, st.g_r, w_c)
+          - 2.0 * np.einsum("jqa,qa->j", w_c, st.b_r) + st.yy)
+    return sq / st.count
+
+
+def _low_rank_means(r: np.ndarray, x_o: np.ndarray, x_c_t: np.ndarray, eps: float,
+                    floor_diag: np.ndarray, innov: np.ndarray, mu_c: np.ndarray,
+                    alphas: np.ndarray, floors: np.ndarray) -> np.ndarray:
+    """Posterior means of the controlled weights, ``(C, Q N)``, in the demonstrations' basis.
+
+    ``mu_c + X_c y`` with ``y = (I + A^T B^{-1} A)^{-1} A^T B^{-1} innov`` (see
+    :func:`prefix_prediction_errors`); ``r`` is ``(r, N)``, ``x_o`` ``(P, N, n_f)``,
+    ``x_c_t`` ``(n_f, Q N)``, ``floor_diag`` ``(P, 1, N)``, ``innov`` ``(P r,)``. Each
+    block of ``B - alpha I`` is diagonalised once per floor, ``V Lambda V^T``, so the
+    candidates' ``alpha`` only rescale ``V^T A`` and ``V^T innov``.
+    """
+    p, rank, n_f = x_o.shape[0], r.shape[0], x_o.shape[2]
+    k = p * rank
+    a = r @ x_o                                                       # (P, r, n_f)
+    levels, which = np.unique(floors, return_inverse=True)
+    blocks = levels[:, None, None, None] * ((r * floor_diag) @ r.T)[None] + eps * (r @ r.T)
+    lam, vec = np.linalg.eigh(blocks)                                 # (F, P, r), (F, P, r, r)
+    v_t = np.swapaxes(vec, -1, -2)
+    v_a = (v_t @ a).reshape(levels.size, k, n_f)[which]              # V^T A, (C, P r, n_f)
+    v_z = (v_t @ innov.reshape(p, rank, 1)).reshape(levels.size, k)[which]
+    inv = 1.0 / (lam.reshape(levels.size, k)[which] + alphas[:, None])        # (C, P r)
+    scaled = v_a * inv[:, :, None]                                    # B^-1 A in V's basis
+    gram = np.swapaxes(v_a, 1, 2) @ scaled                            # A^T B^-1 A
+    gram[:, range(n_f), range(n_f)] += 1.0
+    rhs = np.swapaxes(scaled, 1, 2) @ v_z[:, :, None]                 # A^T B^-1 innov
+    return mu_c + np.linalg.solve(gram, rhs)[..., 0] @ x_c_t
 
 
 def cross_validated_regularisation(trajectories: Sequence[np.ndarray], weights: np.ndarray,
@@ -365,6 +431,7 @@ def _cross_validate(trajectories: Sequence[np.ndarray], weights: np.ndarray, bas
             for lab in labels:
                 train = weights[(folds != k) & (groups == lab)]
                 splits.append((train.mean(axis=0), regularised_covariance(train, 0.0),
+                               covariance_factor(train),
                                np.flatnonzero((folds == k) & (groups == lab))[:per_fold]))
     stats_of: dict[tuple[int, float], list] = {}   # a demonstration's prefixes, per rho
 
@@ -376,10 +443,11 @@ def _cross_validate(trajectories: Sequence[np.ndarray], weights: np.ndarray, bas
 
     def held_out_errors(rho: float, grid_f: np.ndarray, grid_s: np.ndarray) -> np.ndarray:
         per_demo = []
-        for mean, cov, test in splits:
+        for mean, cov, factor, test in splits:
             stats = [prefixes(int(i), rho) for i in test]
             per_demo.append(prefix_prediction_errors(
-                mean, cov, stats, obs_idx, ctl_idx, grid_s * residual_noise, grid_f))
+                mean, cov, stats, obs_idx, ctl_idx, grid_s * residual_noise, grid_f,
+                factor))
         # the geometric mean over demonstrations: one bad demonstration does not decide
         per_demo = np.concatenate(per_demo)
         tiny = 1e-300 + 1e-12 * float(np.max(per_demo, initial=0.0))

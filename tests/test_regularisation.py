@@ -18,6 +18,7 @@ from mixip.regularisation import (
     FRACTIONS,
     NOISE_SCALE_GRID,
     check_floor,
+    covariance_factor,
     cross_validated_regularisation,
     prefix_prediction_errors,
     prefix_stats,
@@ -43,12 +44,15 @@ def _problem(n_demos=12, seed=0):
     return train, basis, wfit, np.arange(6), np.arange(6, 12)
 
 
+@pytest.mark.parametrize("with_factor", [False, True])
 @pytest.mark.parametrize("rho", [0.0, 0.9])
-def test_prefix_errors_equal_dense_conditioning_on_the_readings(rho):
+def test_prefix_errors_equal_dense_conditioning_on_the_readings(rho, with_factor):
     """The pseudo-readings of the prefix give exactly the error of conditioning on it.
 
     With AR(1) noise the dense reference conditions on the raw readings with the noise
-    covariance ``alpha rho^|i - j|`` per DOF.
+    covariance ``alpha rho^|i - j|`` per DOF. With the covariance's factor (10
+    demonstrations, 36 pseudo-readings) the systems are solved in the demonstrations'
+    coordinates.
     """
     train, basis, wfit, obs_dofs, ctl_dofs = _problem()
     w, n_b = wfit.weights, basis.n_basis
@@ -58,7 +62,9 @@ def test_prefix_errors_equal_dense_conditioning_on_the_readings(rho):
     alphas, floors = np.array([1e-3, 4e-3]), np.array([0.0, 0.01])
     stats = [prefix_stats(train[i], basis, obs_dofs, ctl_dofs, correlation=rho)
              for i in range(2)]
-    got = prefix_prediction_errors(mean, cov, stats, obs, ctl, alphas, floors).sum(axis=0)
+    factor = covariance_factor(w[2:]) if with_factor else None
+    got = prefix_prediction_errors(mean, cov, stats, obs, ctl, alphas, floors,
+                                   factor).sum(axis=0)
     expected = np.zeros_like(got)
     for j in range(2):
         c = cov.copy()
@@ -78,6 +84,42 @@ def test_prefix_errors_equal_dense_conditioning_on_the_readings(rho):
                 pred = phi[n_obs:] @ w_c.reshape(6, n_b).T
                 expected[j, f] += np.mean((pred - traj[n_obs:, 6:]) ** 2)
     np.testing.assert_allclose(got, expected, rtol=1e-9)
+
+
+def test_the_covariance_factor_reproduces_the_covariance():
+    w = np.random.default_rng(3).standard_normal((7, 20)) * np.arange(1, 21)
+    x, eps = covariance_factor(w)
+    assert x.shape == (20, 7)
+    np.testing.assert_allclose(x @ x.T + eps * np.eye(20), regularised_covariance(w, 0.0),
+                               rtol=1e-12, atol=1e-12)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(2, 14), st.integers(3, 8), st.integers(1, 3), st.integers(1, 3),
+       st.floats(0.0, 0.95), st.integers(0, 2**31 - 1))
+def test_the_factor_path_equals_the_direct_solve(n_f, n_basis, p, q, rho, seed):
+    """Solving in the demonstrations' coordinates gives the direct solve's errors."""
+    rng = np.random.default_rng(seed)
+    basis = GaussianBasis(n_basis)
+    m = (p + q) * n_basis
+    w = rng.standard_normal((n_f, m)) * rng.uniform(0.05, 1.0, m)
+    trajs = []
+    for _ in range(2):
+        t = int(rng.integers(4, 40))
+        phi = basis(np.linspace(0.0, 1.0, t))
+        wi = rng.standard_normal(m).reshape(p + q, n_basis)
+        trajs.append(phi @ wi.T + 0.05 * rng.standard_normal((t, p + q)))
+    obs_dofs, ctl_dofs = np.arange(p), np.arange(p, p + q)
+    obs = np.arange(p * n_basis)
+    ctl = np.arange(p * n_basis, m)
+    stats = [prefix_stats(tr, basis, obs_dofs, ctl_dofs, correlation=rho) for tr in trajs]
+    alphas = np.array([1e-3, 1e-2, 1e-3, 0.1])
+    floors = np.array([0.0, 0.0, 0.01, 0.1])
+    mean, cov = w.mean(axis=0), regularised_covariance(w, 0.0)
+    direct = prefix_prediction_errors(mean, cov, stats, obs, ctl, alphas, floors)
+    low = prefix_prediction_errors(mean, cov, stats, obs, ctl, alphas, floors,
+                                   covariance_factor(w))
+    np.testing.assert_allclose(low, direct, rtol=1e-7, atol=1e-12)
 
 
 def test_cross_validation_is_on_the_grid_and_deterministic():
