@@ -270,6 +270,7 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
     if factor is not None:
         x_o = factor[0][obs_idx].reshape(p, n_basis, -1)              # (P, N, n_f)
         x_c_t = np.ascontiguousarray(factor[0][ctl_idx].T)             # (n_f, Q N)
+        levels = np.unique(floors, return_inverse=True)
     for d, demo in enumerate(stats):
         for f, st in enumerate(demo):
             r = st.lt                                  # pseudo-readings z = M w_o (eq. 3.21)
@@ -278,7 +279,7 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
             innov = st.z - (mu_o @ r.T).ravel()
             if factor is not None and 2 * x_o.shape[2] <= k:
                 w_c = _low_rank_means(r, x_o, x_c_t, factor[1], floor_diag, innov, mu_c,
-                                      alphas, floors).reshape(alphas.size, q, n_basis)
+                                      alphas, levels).reshape(alphas.size, q, n_basis)
                 out[d, :, f] = _remaining_error(w_c, st)
                 continue
             m_s_m = (r @ s_blocks @ r.T).transpose(0, 2, 1, 3).reshape(k, k)
@@ -296,26 +297,28 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
 
 def _remaining_error(w_c: np.ndarray, st: PrefixStats) -> np.ndarray:
     """Mean squared error of the remaining readings for controlled weights ``(C, Q, N)``."""
-    sq = (np.einsum("jqa,ab,jqb->j", w_c, st.g_r, w_c)
-          - 2.0 * np.einsum("jqa,qa->j", w_c, st.b_r) + st.yy)
+    c = w_c.shape[0]
+    sq = (np.einsum("ja,ja->j", (w_c @ st.g_r).reshape(c, -1), w_c.reshape(c, -1))
+          - 2.0 * w_c.reshape(c, -1) @ st.b_r.ravel() + st.yy)
     return sq / st.count
 
 
 def _low_rank_means(r: np.ndarray, x_o: np.ndarray, x_c_t: np.ndarray, eps: float,
                     floor_diag: np.ndarray, innov: np.ndarray, mu_c: np.ndarray,
-                    alphas: np.ndarray, floors: np.ndarray) -> np.ndarray:
+                    alphas: np.ndarray, floors: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     """Posterior means of the controlled weights, ``(C, Q N)``, in the demonstrations' basis.
 
     ``mu_c + X_c y`` with ``y = (I + A^T B^{-1} A)^{-1} A^T B^{-1} innov`` (see
     :func:`prefix_prediction_errors`); ``r`` is ``(r, N)``, ``x_o`` ``(P, N, n_f)``,
-    ``x_c_t`` ``(n_f, Q N)``, ``floor_diag`` ``(P, 1, N)``, ``innov`` ``(P r,)``. Each
+    ``x_c_t`` ``(n_f, Q N)``, ``floor_diag`` ``(P, 1, N)``, ``innov`` ``(P r,)``;
+    ``floors`` is the distinct floors and each candidate's index among them. Each
     block of ``B - alpha I`` is diagonalised once per floor, ``V Lambda V^T``, so the
     candidates' ``alpha`` only rescale ``V^T A`` and ``V^T innov``.
     """
     p, rank, n_f = x_o.shape[0], r.shape[0], x_o.shape[2]
     k = p * rank
     a = r @ x_o                                                       # (P, r, n_f)
-    levels, which = np.unique(floors, return_inverse=True)
+    levels, which = floors
     blocks = levels[:, None, None, None] * ((r * floor_diag) @ r.T)[None] + eps * (r @ r.T)
     lam, vec = np.linalg.eigh(blocks)                                 # (F, P, r), (F, P, r, r)
     v_t = np.swapaxes(vec, -1, -2)
