@@ -70,6 +70,8 @@ _MIN_TASK = 6
 #: the cost of 40 demonstrations of 6 DOFs x 15 bases (all 120 of 3 DOFs x 6 bases: with
 #: 40 of them the choice there followed the draw, a floor of 1e-3 that cost 27 % at 80 %).
 _SCORE_BUDGET = 40 * 90 ** 3
+#: Floats of the largest intermediate when held-out prefixes are solved together.
+_BATCH_FLOATS = 4_000_000
 
 
 def check_floor(value: Any, name: str = "covariance_floor") -> str | float:
@@ -267,20 +269,15 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
     floor_diag = np.diag(s_oo).reshape(p, 1, n_basis)
     mu_o, mu_c = mean[obs_idx].reshape(p, n_basis), mean[ctl_idx]
     out = np.zeros((len(stats), alphas.size, len(stats[0]) if stats else 0))
-    if factor is not None:
-        x_o = factor[0][obs_idx].reshape(p, n_basis, -1)              # (P, N, n_f)
-        x_c_t = np.ascontiguousarray(factor[0][ctl_idx].T)             # (n_f, Q N)
-        levels = np.unique(floors, return_inverse=True)
+    batches: dict[int, list[tuple[int, int, PrefixStats, np.ndarray]]] = {}
     for d, demo in enumerate(stats):
         for f, st in enumerate(demo):
             r = st.lt                                  # pseudo-readings z = M w_o (eq. 3.21)
             rank = r.shape[0]
             k = p * rank
             innov = st.z - (mu_o @ r.T).ravel()
-            if factor is not None and 2 * x_o.shape[2] <= k:
-                w_c = _low_rank_means(r, x_o, x_c_t, factor[1], floor_diag, innov, mu_c,
-                                      alphas, levels).reshape(alphas.size, q, n_basis)
-                out[d, :, f] = _remaining_error(w_c, st)
+            if factor is not None and 2 * factor[0].shape[1] <= k:
+                batches.setdefault(rank, []).append((d, f, st, innov))
                 continue
             m_s_m = (r @ s_blocks @ r.T).transpose(0, 2, 1, 3).reshape(k, k)
             m_d_m = np.zeros((p, rank, p, rank))       # M diag(Sigma_oo) M^T: block diagonal
@@ -290,45 +287,73 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
             systems.reshape(alphas.size, k * k)[:, ::k + 1] += alphas[:, None]
             sol = np.linalg.solve(systems, np.broadcast_to(innov[:, None],
                                                            (alphas.size, k, 1)))[..., 0]
-            w_c = (mu_c + sol @ gain_t.T).reshape(alphas.size, q, n_basis)
-            out[d, :, f] = _remaining_error(w_c, st)
+            w_c = (mu_c + sol @ gain_t.T).reshape(1, alphas.size, q, n_basis)
+            out[d, :, f] = _remaining_errors(w_c, [st])[0]
+    if batches:
+        x_o = factor[0][obs_idx].reshape(p, n_basis, -1)              # (P, N, n_f)
+        x_c_t = np.ascontiguousarray(factor[0][ctl_idx].T)             # (n_f, Q N)
+        levels = np.unique(floors, return_inverse=True)
+        per_prefix = alphas.size * p * n_basis * x_o.shape[2]
+        size = max(1, _BATCH_FLOATS // per_prefix)
+        for group in batches.values():
+            for start in range(0, len(group), size):
+                part = group[start:start + size]
+                w_c = _low_rank_means(np.array([st.lt for _, _, st, _ in part]), x_o, x_c_t,
+                                      factor[1], floor_diag,
+                                      np.array([z for *_, z in part]), mu_c, alphas, levels)
+                errors = _remaining_errors(w_c.reshape(len(part), alphas.size, q, n_basis),
+                                           [st for _, _, st, _ in part])
+                for (d, f, _, _), e in zip(part, errors, strict=True):
+                    out[d, :, f] = e
     return out
 
 
-def _remaining_error(w_c: np.ndarray, st: PrefixStats) -> np.ndarray:
-    """Mean squared error of the remaining readings for controlled weights ``(C, Q, N)``."""
-    c = w_c.shape[0]
-    sq = (np.einsum("ja,ja->j", (w_c @ st.g_r).reshape(c, -1), w_c.reshape(c, -1))
-          - 2.0 * w_c.reshape(c, -1) @ st.b_r.ravel() + st.yy)
-    return sq / st.count
+def _remaining_errors(w_c: np.ndarray, stats: list[PrefixStats]) -> np.ndarray:
+    """Mean squared error of the remaining readings, ``(B, C)``, for weights ``(B, C, Q, N)``.
+
+    ``(sum_q w_q^T G_r w_q - 2 sum_q w_q^T b_q + ||Y_r||^2) / (n_r Q)`` per prefix ``b``
+    and candidate (``G_r``, ``b_q``, ``||Y_r||^2`` of :class:`PrefixStats`).
+    """
+    b, c = w_c.shape[:2]
+    g_r = np.array([st.g_r for st in stats])[:, None]                 # (B, 1, N, N)
+    b_r = np.array([st.b_r.ravel() for st in stats])                   # (B, Q N)
+    flat = w_c.reshape(b, c, -1)
+    sq = (np.einsum("bja,bja->bj", (w_c @ g_r).reshape(b, c, -1), flat)
+          - 2.0 * np.einsum("bja,ba->bj", flat, b_r)
+          + np.array([st.yy for st in stats])[:, None])
+    return sq / np.array([st.count for st in stats], dtype=float)[:, None]
 
 
 def _low_rank_means(r: np.ndarray, x_o: np.ndarray, x_c_t: np.ndarray, eps: float,
                     floor_diag: np.ndarray, innov: np.ndarray, mu_c: np.ndarray,
                     alphas: np.ndarray, floors: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-    """Posterior means of the controlled weights, ``(C, Q N)``, in the demonstrations' basis.
+    """Posterior means of the controlled weights, ``(B, C, Q N)``, in the demonstrations' basis.
 
     ``mu_c + X_c y`` with ``y = (I + A^T B^{-1} A)^{-1} A^T B^{-1} innov`` (see
-    :func:`prefix_prediction_errors`); ``r`` is ``(r, N)``, ``x_o`` ``(P, N, n_f)``,
-    ``x_c_t`` ``(n_f, Q N)``, ``floor_diag`` ``(P, 1, N)``, ``innov`` ``(P r,)``;
-    ``floors`` is the distinct floors and each candidate's index among them. Each
-    block of ``B - alpha I`` is diagonalised once per floor, ``V Lambda V^T``, so the
-    candidates' ``alpha`` only rescale ``V^T A`` and ``V^T innov``.
+    :func:`prefix_prediction_errors`) for ``B`` prefixes of one rank ``r`` at once: ``r``
+    is ``(B, r, N)``, ``x_o`` ``(P, N, n_f)``, ``x_c_t`` ``(n_f, Q N)``, ``floor_diag``
+    ``(P, 1, N)``, ``innov`` ``(B, P r)``; ``floors`` is the distinct floors and each
+    candidate's index among them. Each block of ``B - alpha I`` is diagonalised once per
+    floor, ``V Lambda V^T``, so the candidates' ``alpha`` only rescale ``V^T A`` and
+    ``V^T innov``.
     """
-    p, rank, n_f = x_o.shape[0], r.shape[0], x_o.shape[2]
+    n_b, rank = r.shape[:2]
+    p, n_f = x_o.shape[0], x_o.shape[2]
     k = p * rank
-    a = r @ x_o                                                       # (P, r, n_f)
     levels, which = floors
-    blocks = levels[:, None, None, None] * ((r * floor_diag) @ r.T)[None] + eps * (r @ r.T)
-    lam, vec = np.linalg.eigh(blocks)                                 # (F, P, r), (F, P, r, r)
+    r_t = np.swapaxes(r, 1, 2)[:, None]                               # (B, 1, N, r)
+    a = r[:, None] @ x_o[None]                                        # (B, P, r, n_f)
+    blocks = (levels[None, :, None, None, None] * ((r[:, None] * floor_diag) @ r_t)[:, None]
+              + eps * (r @ r_t[:, 0])[:, None, None])                 # (B, F, P, r, r)
+    lam, vec = np.linalg.eigh(blocks)
     v_t = np.swapaxes(vec, -1, -2)
-    v_a = (v_t @ a).reshape(levels.size, k, n_f)[which]              # V^T A, (C, P r, n_f)
-    v_z = (v_t @ innov.reshape(p, rank, 1)).reshape(levels.size, k)[which]
-    inv = 1.0 / (lam.reshape(levels.size, k)[which] + alphas[:, None])        # (C, P r)
-    scaled = v_a * inv[:, :, None]                                    # B^-1 A in V's basis
-    gram = np.swapaxes(v_a, 1, 2) @ scaled                            # A^T B^-1 A
-    gram[:, range(n_f), range(n_f)] += 1.0
-    rhs = np.swapaxes(scaled, 1, 2) @ v_z[:, :, None]                 # A^T B^-1 innov
+    v_a = (v_t @ a[:, None]).reshape(n_b, levels.size, k, n_f)[:, which]   # (B, C, P r, n_f)
+    v_z = (v_t @ innov.reshape(n_b, 1, p, rank, 1)).reshape(n_b, levels.size, k)[:, which]
+    inv = 1.0 / (lam.reshape(n_b, levels.size, k)[:, which] + alphas[:, None])
+    scaled = v_a * inv[..., None]                                     # B^-1 A in V's basis
+    gram = np.swapaxes(v_a, -1, -2) @ scaled                          # A^T B^-1 A
+    gram[..., range(n_f), range(n_f)] += 1.0
+    rhs = np.swapaxes(scaled, -1, -2) @ v_z[..., None]                # A^T B^-1 innov
     return mu_c + np.linalg.solve(gram, rhs)[..., 0] @ x_c_t
 
 
