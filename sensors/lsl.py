@@ -11,6 +11,7 @@ when a receiver is made: ``pip install pylsl``.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -96,10 +97,15 @@ class LslReceiver:
         self.stats = {"received": 0, "delivered": 0, "malformed": 0, "out_of_order": 0}
 
     def read(self, timeout: float | None = None) -> Reading | None:
-        """The next sample, waiting at most ``timeout`` seconds (``None``: block)."""
+        """The next sample, waiting at most ``timeout`` seconds (``None``: block).
+
+        A dropped sample (malformed or out of order) does not end the wait: the next one
+        is awaited for what is left of ``timeout``.
+        """
         if self._closed:
             return None
         wait = 1e9 if timeout is None else max(float(timeout), 0.0)
+        deadline = time.monotonic() + wait
         while True:
             sample, stamp = self._inlet.pull_sample(timeout=wait)
             if sample is None:
@@ -116,7 +122,7 @@ class LslReceiver:
                 self._seq += 1
                 self.stats["delivered"] += 1
                 return Reading(t, self._seq - 1, values, {"stream": self.stream_name})
-            wait = 0.0                           # a dropped sample: look at the next one
+            wait = max(deadline - time.monotonic(), 0.0)   # dropped: wait for the next one
 
     def close(self) -> None:
         """Close the inlet; safe to call twice."""

@@ -51,6 +51,26 @@ def test_samples_arrive_in_order_with_the_chosen_channels(outlet):
         receiver.close()
 
 
+def test_a_dropped_sample_does_not_end_the_wait(outlet):
+    """After a malformed sample, read keeps waiting for the next one up to its timeout."""
+    import threading
+
+    _, out = outlet
+    receiver = _receiver(outlet, channels=[0])
+    try:
+        out.push_sample([np.nan, 0.0, 0.0, 0.0])                 # dropped: not finite
+        late = threading.Timer(0.3, out.push_sample, args=([5.0, 0.0, 0.0, 0.0],))
+        late.start()
+        t0 = time.monotonic()
+        got = receiver.read(10.0)
+        late.join()
+        assert got is not None and got.values.tolist() == [5.0]
+        assert time.monotonic() - t0 >= 0.25                      # it waited for the sample
+        assert receiver.stats["malformed"] == 1
+    finally:
+        receiver.close()
+
+
 def test_it_passes_the_sensor_checks(outlet):
     _, out = outlet
     receiver = _receiver(outlet)
