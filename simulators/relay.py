@@ -292,6 +292,7 @@ class Relay(Scene):
                                       _matrix_quaternion(_down([1.0, 0.0, 0.0])),
                                       physicsClientId=client)
         p.setCollisionFilterGroupMask(self.tool, -1, 0b10, 0b01, physicsClientId=client)
+        self._tool_at = -1                            # no cached pose of the new tool
         self._holds: dict[str, np.ndarray] = {}       # agent -> the tool in its TCP's frame
         self._approach = {a.name: math.inf for a in self.agents}
         self._tcp_before = {a.name: np.full(3, np.inf) for a in self.agents}
@@ -323,9 +324,18 @@ class Relay(Scene):
         return frame
 
     def _tool_frame(self) -> np.ndarray:
-        position, quaternion = self._p.getBasePositionAndOrientation(
-            self.tool, physicsClientId=self.client)
-        return self.frame(position, quaternion)
+        """The tool's world pose ``(4, 4)``, read-only: read once per physics step.
+
+        Only the physics step and :meth:`_place_held` move the tool, and both clear the
+        cached frame (the step through its count, :meth:`_place_held` by resetting it).
+        """
+        if self._tool_at != self._steps:
+            position, quaternion = self._p.getBasePositionAndOrientation(
+                self.tool, physicsClientId=self.client)
+            frame = self.frame(position, quaternion)
+            frame.flags.writeable = False
+            self._tool_cache, self._tool_at = frame, self._steps
+        return self._tool_cache
 
     def grasp_point(self, end: float) -> np.ndarray:
         """World position of the tool's grasp point at its ``-x`` (``end=-1``) or ``+x`` end."""
@@ -358,6 +368,7 @@ class Relay(Scene):
         p.resetBasePositionAndOrientation(self.tool, frame[:3, 3].tolist(),
                                           _matrix_quaternion(frame[:3, :3]),
                                           physicsClientId=client)
+        self._tool_at = -1                            # moved: read its pose again
         p.resetBaseVelocity(self.tool, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0],
                             physicsClientId=client)
 
@@ -378,13 +389,17 @@ class Relay(Scene):
                     self.grasp_tolerance:
                 self._attach("agent0")
             self._passes = -1 if "agent0" not in holds else 0     # missed: no retry
-        step = np.array([self.base_speed * dt, self.base_speed * dt, _TURN_RATE * dt])
-        for agent in self.agents:
+        reach, turn = self.base_speed * dt, _TURN_RATE * dt
+        for agent in self.agents:                     # in floats: 3-vectors, every step
             name = agent.name
-            delta = self._base_targets[name] - self._bases[name]
-            delta[2] = (delta[2] + math.pi) % (2 * math.pi) - math.pi
-            if np.any(delta != 0.0):                  # a base at its target stays put
-                self._bases[name] = self._bases[name] + np.clip(delta, -step, step)
+            x, y, yaw = self._bases[name].tolist()
+            tx, ty, tyaw = self._base_targets[name].tolist()
+            dx, dy = tx - x, ty - y
+            dyaw = (tyaw - yaw + math.pi) % (2 * math.pi) - math.pi
+            if dx != 0.0 or dy != 0.0 or dyaw != 0.0:  # a base at its target stays put
+                self._bases[name] = np.array([x + min(max(dx, -reach), reach),
+                                              y + min(max(dy, -reach), reach),
+                                              yaw + min(max(dyaw, -turn), turn)])
                 self._move_base(name)
 
     def _after_step(self, t: float) -> None:
