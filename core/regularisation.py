@@ -231,8 +231,9 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
     costs less than an eigendecomposition per floor shared by its six ``alpha``).
 
     With ``factor = (X, eps)`` (:func:`covariance_factor` of the ``n_f`` training
-    demonstrations: ``cov = X X^T + eps I``) and fewer demonstrations than pseudo-readings
-    (``2 n_f <= P r``) the systems are solved in the demonstrations' coordinates instead: with
+    demonstrations: ``cov = X X^T + eps I``) and at most half as many demonstrations as
+    pseudo-readings (``2 n_f <= P r``) the systems are solved in the demonstrations'
+    coordinates instead: with
     ``A = M X_o`` and the block-diagonal ``B = M (floor diag(Sigma_oo) + eps I) M^T +
     alpha I``, the push-through identity ``A^T (A A^T + B)^{-1} = (I + A^T B^{-1}
     A)^{-1} A^T B^{-1}`` gives the mean ``mu_c + X_c y``, ``y = (I + A^T B^{-1} A)^{-1}
