@@ -205,9 +205,18 @@ def prefix_stats(traj: np.ndarray, basis: Any, obs_dofs: np.ndarray, ctl_dofs: n
 def covariance_factor(weights: np.ndarray) -> tuple[np.ndarray, float]:
     """The factor and jitter of :func:`regularised_covariance` at floor 0.
 
-    Returns ``(X, eps)`` with ``X = (W - mean)^T / sqrt(n - 1)``, shape ``(n_weights,
-    n_demos)``, and ``eps = 1e-10 * mean(diag(X X^T))``, so that
     ``regularised_covariance(weights, 0) = X X^T + eps I`` (to rounding).
+
+    Parameters
+    ----------
+    weights : ndarray, shape (n_demos, n_weights)
+
+    Returns
+    -------
+    factor : ndarray, shape (n_weights, n_demos)
+        ``X = (W - mean)^T / sqrt(n - 1)``.
+    eps : float
+        ``1e-10 * mean(diag(X X^T))``.
     """
     n = weights.shape[0]
     factor = (weights - weights.mean(axis=0)).T / np.sqrt(max(n - 1, 1))
