@@ -820,8 +820,8 @@ def _run_set(splits: Sequence[BenchSet], methods: list[Method], say: Callable[[s
                 f"{time.perf_counter() - t_set:.1f} s")
         n_done += len(bset.test)
     rows = {}
+    one = len(splits) == 1
     for m in methods:
-        one = len(splits) == 1
         rows[m.key] = {"label": m.label, "library": m.library,
                        "estimates_phase": m.estimates_phase,
                        "fit_s": float(np.mean(fit_s[m.key])),
@@ -958,6 +958,11 @@ def _yes(flags: Sequence[bool] | None) -> str:
     return "n/a" if flags is None else "/".join("yes" if f else "no" for f in flags)
 
 
+def _split_notes(row: dict[str, Any]) -> list[dict[str, Any]]:
+    """A row's notes per split (one dict for a set split once, a list otherwise)."""
+    return row["notes"] if isinstance(row["notes"], list) else [row["notes"]]
+
+
 def format_report(result: dict[str, Any]) -> str:
     """The tables and the summary as text.
 
@@ -999,15 +1004,12 @@ def format_report(result: dict[str, Any]) -> str:
             if row["halted"]:
                 lines.append(f"{'':<16} halted on {len(row['halted'])} demo(s): "
                              f"{row['halted'][0]}")
-        def per_split(row: dict[str, Any]) -> list[dict[str, Any]]:
-            return row["notes"] if isinstance(row["notes"], list) else [row["notes"]]
-
         notes = ["{}: noise x{}".format(row["label"], "/".join(
-                     f"{n['multiplier']:g}" for n in per_split(row)))
-                 for row in res["rows"].values() if "multiplier" in per_split(row)[0]]
+                     f"{n['multiplier']:g}" for n in _split_notes(row)))
+                 for row in res["rows"].values() if "multiplier" in _split_notes(row)[0]]
         promp = res["rows"].get("promp-known")
         if promp is not None:
-            rows_used = max((n.get("imitate_rows") for n in per_split(promp)),
+            rows_used = max((n.get("imitate_rows") for n in _split_notes(promp)),
                             key=lambda v: -1 if v is None else v)
             notes.append("ProMP imitate on " + ("all rows" if rows_used is None
                                                  else f"<= {rows_used} rows per demo"))
