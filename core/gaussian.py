@@ -21,6 +21,7 @@ accurate as the triangular solves it replaces and costs one call instead of two.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +35,7 @@ __all__ = [
     "lapack_routines",
     "LowRank",
     "BlockPosterior",
+    "DeferredPosterior",
     "Regression",
     "trajectory_moments",
     "mixture_moments",
@@ -199,6 +201,11 @@ class BlockPosterior:
         return self.means.shape[1] // self.n_dofs
 
     @property
+    def covariance_shape(self) -> tuple[int, ...]:
+        """The shape of :attr:`covs`, ``(K, M, M)``, without computing deferred ones."""
+        return np.shape(self.covs)
+
+    @property
     def responsibilities(self) -> np.ndarray:
         """Posterior over components ``p(k | readings)``, shape ``(K,)`` (log-space softmax)."""
         if self.log_weights.shape[0] == 1 and math.isfinite(self.log_weights[0]):
@@ -343,6 +350,52 @@ class BlockPosterior:
             per_step = -0.5 * (np.sum(u * u, axis=1) + logdet + p * LOG_2PI)
             out[c] = logsumexp(per_step)
         return out
+
+
+class DeferredPosterior(BlockPosterior):
+    """A :class:`BlockPosterior` whose covariances are computed when first read.
+
+    For a posterior whose means are needed at every reading and its covariances only
+    sometimes: a joint phase filter's moment-matched weights feed the command's mean at
+    every reading, the covariances only a band or a prediction that is read.
+
+    Parameters
+    ----------
+    means : ndarray, shape (K, M)
+    covs : callable or ndarray
+        ``covs()`` returns the ``(K, M, M)`` covariances; it is called once, on the first
+        read of :attr:`covs`, and must depend only on arrays that nobody modifies in
+        place. An array is taken as it is (so ``dataclasses.replace`` works).
+    log_weights : ndarray, shape (K,)
+    n_dofs : int
+    n_steps : int
+    """
+
+    def __init__(self, means: np.ndarray, covs: Callable[[], np.ndarray] | np.ndarray,
+                 log_weights: np.ndarray, n_dofs: int, n_steps: int = 0,
+                 low_rank: LowRank | None = None) -> None:
+        if low_rank is not None:
+            raise ValueError("a deferred posterior has dense covariances; low_rank must be "
+                             "None")
+        for name, value in (("means", means), ("log_weights", log_weights),
+                            ("n_dofs", n_dofs), ("n_steps", n_steps), ("low_rank", None),
+                            ("_compute", None if isinstance(covs, np.ndarray) else covs),
+                            ("_covs", covs if isinstance(covs, np.ndarray) else None)):
+            object.__setattr__(self, name, value)          # the class is frozen
+
+    @property
+    def covs(self) -> np.ndarray:  # type: ignore[override]
+        """The covariances ``(K, M, M)``, computed on the first read."""
+        if self._covs is None:
+            object.__setattr__(self, "_covs", self._compute())
+            object.__setattr__(self, "_compute", None)     # release the inputs
+        return self._covs
+
+    @property
+    def covariance_shape(self) -> tuple[int, ...]:
+        """``(K, M, M)`` from the means: deferred covariances stay deferred."""
+        k, m = self.means.shape
+        return (k, m, m)
 
 
 def _low_rank_posterior(noise: np.ndarray, factors: np.ndarray, gram: np.ndarray,

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .gaussian import lapack_routines
+from .gaussian import BlockPosterior, lapack_routines
 from .interfaces import PhaseEstimate
 from .noise import whiten_step
 from .validation import check_int, check_positive_float
@@ -380,7 +380,9 @@ class Condition(_Handler):
             return
         want = s.prior.means.shape
         got = np.shape(getattr(own, "means", None))
-        if got != want or np.shape(getattr(own, "covs", None)) != (*want, want[1]):
+        covs_shape = own.covariance_shape if isinstance(own, BlockPosterior) else \
+            np.shape(getattr(own, "covs", None))          # deferred covariances stay so
+        if got != want or covs_shape != (*want, want[1]):
             ctx.halt(f"the phase estimator's posterior has means of shape {got}; expected "
                      f"{want} (the model's components and observed weights)")
             return

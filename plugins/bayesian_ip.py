@@ -89,7 +89,9 @@ import numpy as np
 from mixip.gaussian import (
     LOG_2PI,
     BlockPosterior,
+    DeferredPosterior,
     component_log_densities,
+    lapack_routines,
     logsumexp,
 )
 from mixip.interfaces import PhaseEstimate, as_fitted
@@ -207,9 +209,22 @@ class JointEKF:
         if velocity_cross is not None:
             covs[:, 1, 2:] = covs[:, 2:, 1] = velocity_cross
         _clamp(means, self._bounds)
-        self.means, self.covs = means, covs
+        self.means = means
+        self._covs = covs
+        self._ended: np.ndarray | None = None         # a forecast of _covs still to apply
         self.log_weights = np.array(prior.log_weights, dtype=float)
         self._previous: np.ndarray | None = None      # phase before the last forecast
+
+    @property
+    def covs(self) -> np.ndarray:
+        """The state covariances, shape ``(K, D, D)`` (after :meth:`predict`: the forecast)."""
+        if self._ended is not None:
+            self._covs = self._forecast_covs()
+        return self._covs
+
+    @covs.setter
+    def covs(self, value: np.ndarray) -> None:
+        self._covs, self._ended = value, None
 
     def predict(self) -> None:
         """Forecast one reading ahead: ``s <- F s``, ``Sigma <- F Sigma F^T + Q``.
@@ -220,19 +235,33 @@ class JointEKF:
         the constraint ``tau = 1`` is then active and is imposed as a perfect measurement
         (Simon 2010, "Kalman filtering with state constraints"), so later readings of
         the final pose cannot pull the phase back.
+
+        The covariances' forecast is formed when :attr:`covs` is read or by
+        :meth:`update`, which conditions it in the same new array: one copy of the
+        ``(K, D, D)`` covariances per reading instead of three.
         """
+        covs = self.covs                                   # a pending forecast first
         self._previous = self.means[:, 0].copy()
         means = self.means.copy()
         means[:, 0] += means[:, 1]
-        covs = self.covs.copy()
+        _clamp(means, self._bounds)
+        # the clamped phase of an ended component is exactly 1, so its mean needs no
+        # correction (_fix_phase moves it by Sigma[:, 0] (1 - tau) / Sigma_00 = 0)
+        self.means, self._covs = means, covs
+        self._ended = means[:, 0] >= 1.0
+
+    def _forecast_covs(self) -> np.ndarray:
+        """``F Sigma F^T + Q`` of :attr:`_covs` in a new array, the ended components fixed."""
+        covs = self._covs.copy()
         covs[:, 0, :] += covs[:, 1, :]                     # F Sigma: row 0 += row 1
         covs[:, :, 0] += covs[:, :, 1]                     # (F Sigma) F^T: column 0 += column 1
         covs[:, 0, 0] += self._q[0]
         covs[:, 1, 1] += self._q[1]
-        _clamp(means, self._bounds)
-        for c in np.flatnonzero(means[:, 0] >= 1.0):
-            _fix_phase(means[c], covs[c], 1.0)
-        self.means, self.covs = means, covs
+        if self._ended.any():
+            for c in np.flatnonzero(self._ended):
+                _fix_phase(self.means[c].copy(), covs[c], 1.0)
+        self._ended = None
+        return covs
 
     def _linearise(self, means: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``h(s)`` and ``dh/dtau``, both ``(K, P)``, and the basis rows ``phi`` ``(K, N)``."""
@@ -281,9 +310,12 @@ class JointEKF:
         ValueError
             If an innovation covariance is not positive definite.
         """
+        gemm = lapack_routines()[2]
         h, d = self.means.shape
         p, n = self.n_dofs, self.n_basis
-        means, covs = self.means, self.covs
+        means = self.means
+        # a new array, conditioned in place below: the forecast's, or a copy
+        covs = self._forecast_covs() if self._ended is not None else self._covs.copy()
         phi, dphi = self._basis_and_derivative(means[:, 0])                  # (H, N)
         w = means[:, 2:].reshape(h, p, n)
         pred = (w @ phi[:, :, None])[..., 0]                                 # h(s), (H, P)
@@ -302,8 +334,8 @@ class JointEKF:
         v = chol_inv @ js                                                    # L^-1 J Sigma
         u = (chol_inv @ (z - pred)[:, :, None])[..., 0]                      # L^-1 (z - h(s))
         means = means + (u[:, None, :] @ v)[:, 0]                            # eq. 3.17
-        vtv = np.swapaxes(v, 1, 2) @ v
-        covs = np.subtract(covs, vtv, out=vtv)       # eq. 3.18 as Sigma - V^T V, a new array
+        for i in range(h):            # eq. 3.18 as Sigma - V^T V, in place (Sigma symmetric)
+            gemm(-1.0, v[i].T, v[i].T, beta=1.0, c=covs[i].T, trans_b=1, overwrite_c=1)
         log_det = np.log(chol.reshape(h, p * p)[:, ::p + 1]).sum(axis=1)   # log |L|
         loglik = -0.5 * ((u * u).sum(axis=1) + 2.0 * log_det + p * LOG_2PI)
         _clamp(means, self._bounds, self._previous)
@@ -709,7 +741,7 @@ def velocity_hypotheses(prior: BlockPosterior, velocity: VelocityPrior, n_hypoth
 
 def merge_hypotheses(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarray,
                      component: np.ndarray, n_components: int, n_dofs: int, *,
-                     skip: int = 0) -> BlockPosterior:
+                     skip: int = 0, deferred: bool = False) -> BlockPosterior:
     """One Gaussian per component from weighted Gaussian hypotheses (moment matching).
 
     Component ``k``'s hypotheses ``h`` (``component[h] == k``) with weights ``w_h``
@@ -733,6 +765,11 @@ def merge_hypotheses(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarra
         velocity) and are left out: the weights are ``M = S - skip``. Passing whole
         states keeps the sums over contiguous arrays (a slice of the weights would be
         copied).
+    deferred : bool
+        Merge the covariances only when they are first read (a
+        :class:`~mixip.gaussian.DeferredPosterior`): the means are needed at every
+        reading, the covariances rarely. The caller must then never modify ``means`` or
+        ``covs`` in place afterwards.
 
     Returns
     -------
@@ -742,13 +779,14 @@ def merge_hypotheses(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarra
     """
     s = means.shape[1]
     out_means = np.empty((n_components, s))
-    out_covs = np.empty((n_components, s, s))
     out_log_w = np.empty(n_components)
     bounds = np.searchsorted(component, np.arange(n_components + 1))
+    shares = []                         # per component: (first, end, weights or None)
     for c in range(n_components):
         a, b = int(bounds[c]), int(bounds[c + 1])
         if b - a == 1:                                                  # one: itself
-            out_means[c], out_covs[c], out_log_w[c] = means[a], covs[a], log_weights[a]
+            out_means[c], out_log_w[c] = means[a], log_weights[a]
+            shares.append((a, b, None))
             continue
         lw = log_weights[a:b]
         top = lw.max()
@@ -756,15 +794,26 @@ def merge_hypotheses(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarra
         total = w.sum()
         w /= total
         out_log_w[c] = top + math.log(total)
-        mean = w @ means[a:b]
-        dev = means[a:b] - mean                                         # (G, S)
-        # sum_g w_g (Sigma_g + d_g d_g^T) as matrix products (BLAS), then made symmetric
-        cov = (w @ covs[a:b].reshape(b - a, s * s)).reshape(s, s)
-        cov += (dev * w[:, None]).T @ dev
-        np.add(cov, cov.T, out=out_covs[c])
-        out_covs[c] *= 0.5
-        out_means[c] = mean
-    return BlockPosterior(out_means[:, skip:], out_covs[:, skip:, skip:], out_log_w, n_dofs)
+        out_means[c] = w @ means[a:b]
+        shares.append((a, b, w))
+
+    def merged_covs() -> np.ndarray:
+        out = np.empty((n_components, s, s))
+        for c, (a, b, w) in enumerate(shares):
+            if w is None:
+                out[c] = covs[a]
+                continue
+            dev = means[a:b] - out_means[c]                             # (G, S)
+            # sum_g w_g (Sigma_g + d_g d_g^T) as matrix products (BLAS), then made symmetric
+            cov = (w @ covs[a:b].reshape(b - a, s * s)).reshape(s, s)
+            cov += (dev * w[:, None]).T @ dev
+            np.add(cov, cov.T, out=out[c])
+            out[c] *= 0.5
+        return out[:, skip:, skip:]
+
+    if deferred:
+        return DeferredPosterior(out_means[:, skip:], merged_covs, out_log_w, n_dofs)
+    return BlockPosterior(out_means[:, skip:], merged_covs(), out_log_w, n_dofs)
 
 
 def hypotheses_to_keep(log_weights: np.ndarray, component: np.ndarray, prune: float
@@ -906,7 +955,9 @@ class JointPhaseTracker:
         """
         f = self.filter
         skip = 0
-        if isinstance(f, JointEKF):        # views: the filter replaces, never edits, its arrays
+        # deferred merges below are safe: the EKF replaces, never edits, its arrays, and the
+        # ensemble's moments are new arrays
+        if isinstance(f, JointEKF):
             means, covs, skip = f.means, f.covs, 2                      # whole states
         else:
             members = f.members[..., 2:]                                # (K, E, M)
@@ -919,7 +970,7 @@ class JointPhaseTracker:
         if self._n_hypotheses == 1:
             return BlockPosterior(means[:, skip:], covs[:, skip:, skip:], log_w, p)
         return merge_hypotheses(means, covs, log_w, self.component, self._n_components, p,
-                                skip=skip)
+                                skip=skip, deferred=True)
 
     def batch(self, observed_rows: np.ndarray, phases: np.ndarray | None) -> np.ndarray:
         """Phases of a whole prefix, shape ``(n_steps,)``, from a fresh filter.
