@@ -252,10 +252,15 @@ class JointEKF:
 
     def _forecast_covs(self) -> np.ndarray:
         """``F Sigma F^T + Q`` of :attr:`_covs` in a new array, the ended components fixed."""
-        covs = self._covs.copy()
-        covs[:, 0, :] += covs[:, 1, :]                     # F Sigma: row 0 += row 1
-        covs[:, :, 0] += covs[:, :, 1]                     # (F Sigma) F^T: column 0 += column 1
-        covs[:, 0, 0] += self._q[0]
+        old = self._covs
+        covs = old.copy()
+        # F Sigma F^T: row 0 += row 1, then column 0 += column 1; Sigma is symmetric, so
+        # the new column 0 is the new row 0 (one strided write instead of three)
+        row = old[:, 0, :] + old[:, 1, :]
+        row[:, 0] += row[:, 1]
+        row[:, 0] += self._q[0]
+        covs[:, 0, :] = row
+        covs[:, :, 0] = row
         covs[:, 1, 1] += self._q[1]
         if self._ended.any():
             for c in np.flatnonzero(self._ended):

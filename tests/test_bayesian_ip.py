@@ -12,12 +12,14 @@ from hypothesis.extra import numpy as hnp
 
 import mixip
 from mixip.datasets import synthetic_handover
+from mixip.gaussian import BlockPosterior, DeferredPosterior
 from mixip.plugins.bayesian_ip import (
     BayesianIP,
     EnsembleBIP,
     JointEKF,
     demonstrated_velocity_prior,
     fixed_velocity_prior,
+    merge_hypotheses,
     velocity_hypotheses,
 )
 
@@ -114,6 +116,70 @@ def test_update_equals_dense_linearised_kalman_update(model, data):
         np.testing.assert_array_equal(ekf.covs[h], ekf.covs[h].T)
         np.testing.assert_allclose(loglik[h], expected_ll, rtol=1e-10)
     np.testing.assert_allclose(ekf.log_weights - before, loglik, rtol=0, atol=1e-12)
+
+
+def test_forecast_covariance_is_formed_when_read_and_never_edited_after(model, data):
+    """``predict`` defers ``F Sigma F^T + Q``; what is read is never changed by ``update``."""
+    ekf = _interior_filter(model, data)
+    ekf.update(data.trajectories[44][40, :6])
+    before = ekf.covs.copy()
+    ekf.predict()
+    forecast = ekf.covs                                  # formed now, on this read
+    f = np.eye(before.shape[1])
+    f[0, 1] = 1.0                                        # phase += velocity
+    q = np.zeros_like(f)
+    q[0, 0], q[1, 1] = ekf._q
+    np.testing.assert_allclose(forecast, f @ before @ f.T + q, rtol=0,
+                               atol=1e-14 * np.abs(before).max())
+    np.testing.assert_array_equal(forecast, np.swapaxes(forecast, 1, 2))
+    kept = forecast.copy()
+    ekf.update(data.trajectories[44][41, :6])
+    np.testing.assert_array_equal(forecast, kept)        # the update wrote a new array
+    assert ekf.covs is not forecast
+
+
+def test_a_read_of_the_forecast_changes_no_result(model, data):
+    """Reading ``covs`` between forecast and update gives the same filter, bit for bit."""
+    rows = data.trajectories[44][:60, :6]
+    plain, peeked = _tracker(model, **WIDE), _tracker(model, **WIDE)
+    for row in rows:
+        a = plain.update(row)
+        if peeked._started:
+            peeked.filter.predict()
+            peeked.filter.covs                            # noqa: B018 (forms the forecast)
+            peeked.filter.update(row)
+            b = peeked._estimate()
+        else:
+            b = peeked.update(row)
+        assert a.phase == b.phase
+    np.testing.assert_array_equal(plain.filter.covs, peeked.filter.covs)
+    np.testing.assert_array_equal(plain.filter.means, peeked.filter.means)
+
+
+def test_the_shared_posterior_defers_its_covariances(model, data):
+    """The merged weights' covariances are the exact mixture moments, computed when read."""
+    tracker = _tracker(model)
+    for row in data.trajectories[44][:30, :6]:
+        estimate = tracker.update(row)
+    post = estimate.posterior
+    assert isinstance(post, DeferredPosterior) and post._covs is None
+    m = post.means.shape[1]
+    assert post.covariance_shape == (1, m, m) and post._covs is None  # the shape is free
+    f = tracker.filter
+    w = np.exp(f.log_weights - f.log_weights.max())
+    w /= w.sum()
+    mean = w @ f.means[:, 2:]
+    dev = f.means[:, 2:] - mean
+    cov = np.einsum("g,gij->ij", w, f.covs[:, 2:, 2:] + dev[:, :, None] * dev[:, None, :])
+    eager = merge_hypotheses(f.means, f.covs, f.log_weights, np.zeros(5, int), 1,
+                             model.n_observed_dofs, skip=2)
+    assert type(eager) is BlockPosterior
+    tracker.update(data.trajectories[44][30, :6])        # the filter moves on first
+    np.testing.assert_allclose(post.means[0], mean, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(post.covs[0], cov, rtol=0, atol=1e-13 * np.abs(cov).max())
+    np.testing.assert_array_equal(post.covs, eager.covs)   # the same sums, deferred
+    np.testing.assert_array_equal(post.covs[0], post.covs[0].T)
+    assert post.covs is post.covs                        # computed once
 
 
 class _PlainBasis:

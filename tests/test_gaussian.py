@@ -1,5 +1,7 @@
 """Exact checks of the block-sparse Gaussian maths against dense closed forms."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from conftest import random_spd
@@ -9,6 +11,7 @@ from scipy import stats
 
 from mixip.gaussian import (
     BlockPosterior,
+    DeferredPosterior,
     Regression,
     logsumexp,
     mixture_moments,
@@ -234,3 +237,25 @@ def test_a_point_of_the_regression_equals_the_trajectory_moments(seed, k, p, q, 
     np.testing.assert_allclose(point_means, traj_means[:, 0], rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(point_covs, traj_covs[:, 0], rtol=1e-9, atol=1e-12)
     np.testing.assert_array_equal(point_covs, point_covs.transpose(0, 2, 1))
+
+
+def test_deferred_posterior_computes_its_covariances_once_when_read():
+    means, covs = np.zeros((2, 6)), np.stack([np.eye(6), 2.0 * np.eye(6)])
+    calls = []
+
+    def compute():
+        calls.append(1)
+        return covs
+
+    post = DeferredPosterior(means, compute, np.zeros(2), 2)
+    assert post.covariance_shape == (2, 6, 6) and not calls
+    assert post.n_basis == 3 and post.n_steps == 0 and post.low_rank is None
+    assert post.covs is covs and post.covs is covs and len(calls) == 1
+    conditioned = post.condition_reading(np.ones(3) / 3, np.zeros(2), 0.1)
+    eager = BlockPosterior(means, covs, np.zeros(2), 2).condition_reading(
+        np.ones(3) / 3, np.zeros(2), 0.1)
+    np.testing.assert_array_equal(conditioned.covs, eager.covs)
+    replaced = dataclasses.replace(post, log_weights=np.ones(2))     # an array is kept
+    assert replaced.covs is covs and len(calls) == 1
+    with pytest.raises(ValueError, match="low_rank must be None"):
+        DeferredPosterior(means, compute, np.zeros(2), 2, low_rank=object())
