@@ -111,10 +111,18 @@ class TopDownTCP:
         -------
         values, rates : ndarray, shape (4,)
         """
-        frame, jac = self.arm.tcp_jacobian(q)
-        twist = jac @ np.asarray(qd, dtype=float)
-        values = self._values(frame[:3, 0], frame[:3, 3], False)
-        return values, np.array([twist[0], twist[1], twist[2], twist[5]])
+        (x, _, _, p), joints = self.arm._chain(q)
+        rates = np.asarray(qd, dtype=float).tolist()
+        vx = vy = vz = wz = 0.0
+        # the Jacobian's rows used, in floats: joint i adds qd_i (z_i x (p - o_i)) to the
+        # linear velocity and qd_i z_i to the angular one
+        for ((ax, ay, az), (ox, oy, oz)), rate in zip(joints, rates, strict=True):
+            lx, ly, lz = p[0] - ox, p[1] - oy, p[2] - oz
+            vx += rate * (ay * lz - az * ly)
+            vy += rate * (az * lx - ax * lz)
+            vz += rate * (ax * ly - ay * lx)
+            wz += rate * az
+        return self._values(x, p, False), np.array([vx, vy, vz, wz])
 
     def joints(self, values: np.ndarray, seed: np.ndarray) -> np.ndarray:
         """Joint targets putting the TCP at ``values`` (``(x, y, z, yaw)``), pointing down.

@@ -70,6 +70,8 @@ def test_state_is_the_values_and_their_rates():
     values, rates = tcp.state(NOMINAL, qd)
     assert np.array_equal(values, tcp.values(NOMINAL))
     assert np.allclose(rates, numeric, atol=1e-6)
+    twist = ARM.jacobian(NOMINAL) @ qd                  # the geometric Jacobian's rows
+    np.testing.assert_allclose(rates, twist[[0, 1, 2, 5]], rtol=0, atol=1e-15)
 
 
 def test_an_out_of_reach_command_moves_the_arm_within_its_limits_and_raises_nothing():
