@@ -369,6 +369,14 @@ class DeferredPosterior(BlockPosterior):
     log_weights : ndarray, shape (K,)
     n_dofs : int
     n_steps : int
+    low_rank : None
+        Must be ``None`` (the covariances are dense); accepted for
+        ``dataclasses.replace``.
+
+    Raises
+    ------
+    ValueError
+        If ``low_rank`` is given.
     """
 
     def __init__(self, means: np.ndarray, covs: Callable[[], np.ndarray] | np.ndarray,
