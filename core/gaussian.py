@@ -33,6 +33,7 @@ __all__ = [
     "component_log_densities",
     "logsumexp",
     "lapack_routines",
+    "downdate",
     "LowRank",
     "BlockPosterior",
     "DeferredPosterior",
@@ -76,6 +77,31 @@ def lapack_routines() -> tuple:
 
         _LAPACK = (lapack.dpotrf, lapack.dtrtri, blas.dgemm)
     return _LAPACK
+
+
+def downdate(cov: np.ndarray, v: np.ndarray) -> None:
+    """``Sigma <- Sigma - V^T V`` in place (eq. 3.18), by one BLAS ``dgemm``.
+
+    ``Sigma`` is symmetric, so its transpose, a Fortran-ordered view of a C-ordered
+    array, is what BLAS updates in place; ``Sigma - V^T V`` is exactly symmetric when
+    ``Sigma`` is (each entry's products are the same, summed in the same order).
+
+    Parameters
+    ----------
+    cov : ndarray, shape (D, D)
+        A symmetric, C-contiguous covariance, overwritten.
+    v : ndarray, shape (P, D)
+        C-contiguous (``V = L^-1 H Sigma`` of a Kalman update).
+
+    Raises
+    ------
+    ValueError
+        If ``cov`` is not C-contiguous (BLAS would update a copy and leave it unchanged).
+    """
+    if not cov.flags.c_contiguous:
+        raise ValueError("downdate needs a C-contiguous covariance (BLAS would update a "
+                         "copy of any other)")
+    lapack_routines()[2](-1.0, v.T, v.T, beta=1.0, c=cov.T, trans_b=1, overwrite_c=1)
 
 
 def logsumexp(a: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -246,7 +272,7 @@ class BlockPosterior:
             The posterior, with ``log_weights`` increased by each component's exact
             predictive log density of the reading.
         """
-        potrf, trtri, gemm = lapack_routines()
+        potrf, trtri, _ = lapack_routines()
         k, m = self.means.shape
         p = self.n_dofs
         n = m // p
@@ -267,8 +293,7 @@ class BlockPosterior:
             v = inv_chol.dot(cross)                                # V = L^-1 H Sigma, (P, M)
             u = inv_chol.dot(resid)                                # L^-1 r, (P,)
             means[c] += u.dot(v)                                   # eq. 3.17
-            gemm(-1.0, v.T, v.T, beta=1.0, c=covs[c].T, trans_b=1,  # eq. 3.18: Sigma - V^T V,
-                 overwrite_c=1)                                    # in place (Sigma symmetric)
+            downdate(covs[c], v)                                   # eq. 3.18, in place
             log_det = sum(map(math.log, chol.diagonal().tolist()))
             loglik[c] = -0.5 * (u.dot(u) + 2.0 * log_det + p * LOG_2PI)
         return BlockPosterior(means, covs, self.log_weights + loglik, p, self.n_steps + 1)

@@ -91,7 +91,7 @@ from mixip.gaussian import (
     BlockPosterior,
     DeferredPosterior,
     component_log_densities,
-    lapack_routines,
+    downdate,
     logsumexp,
 )
 from mixip.interfaces import PhaseEstimate, as_fitted
@@ -145,12 +145,19 @@ def _fix_phase(mean: np.ndarray, cov: np.ndarray, phase: float) -> None:
     """Condition one state ``(D,)``, ``(D, D)`` in place on ``tau = phase`` exactly."""
     var = cov[0, 0]
     if var > 0.0:
+        mean += cov[:, 0] * ((phase - mean[0]) / var)
+    _fix_phase_covariance(cov)
+    mean[0] = phase
+
+
+def _fix_phase_covariance(cov: np.ndarray) -> None:
+    """The covariance ``(D, D)`` of :func:`_fix_phase`, in place: the phase made exact."""
+    var = cov[0, 0]
+    if var > 0.0:
         col = cov[:, 0].copy()
-        mean += col * ((phase - mean[0]) / var)
         cov -= np.outer(col, col) / var
     cov[0, :] = 0.0
     cov[:, 0] = 0.0
-    mean[0] = phase
 
 
 class JointEKF:
@@ -262,9 +269,8 @@ class JointEKF:
         covs[:, 0, :] = row
         covs[:, :, 0] = row
         covs[:, 1, 1] += self._q[1]
-        if self._ended.any():
-            for c in np.flatnonzero(self._ended):
-                _fix_phase(self.means[c].copy(), covs[c], 1.0)
+        for c in np.flatnonzero(self._ended):
+            _fix_phase_covariance(covs[c])
         self._ended = None
         return covs
 
@@ -315,7 +321,6 @@ class JointEKF:
         ValueError
             If an innovation covariance is not positive definite.
         """
-        gemm = lapack_routines()[2]
         h, d = self.means.shape
         p, n = self.n_dofs, self.n_basis
         means = self.means
@@ -339,8 +344,8 @@ class JointEKF:
         v = chol_inv @ js                                                    # L^-1 J Sigma
         u = (chol_inv @ (z - pred)[:, :, None])[..., 0]                      # L^-1 (z - h(s))
         means = means + (u[:, None, :] @ v)[:, 0]                            # eq. 3.17
-        for i in range(h):            # eq. 3.18 as Sigma - V^T V, in place (Sigma symmetric)
-            gemm(-1.0, v[i].T, v[i].T, beta=1.0, c=covs[i].T, trans_b=1, overwrite_c=1)
+        for i in range(h):                            # eq. 3.18, Sigma - V^T V in place
+            downdate(covs[i], v[i])
         log_det = np.log(chol.reshape(h, p * p)[:, ::p + 1]).sum(axis=1)   # log |L|
         loglik = -0.5 * ((u * u).sum(axis=1) + 2.0 * log_det + p * LOG_2PI)
         _clamp(means, self._bounds, self._previous)

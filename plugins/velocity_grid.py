@@ -62,7 +62,7 @@ from typing import Any
 
 import numpy as np
 
-from mixip.gaussian import LOG_2PI, BlockPosterior, lapack_routines, logsumexp
+from mixip.gaussian import LOG_2PI, BlockPosterior, downdate, logsumexp
 from mixip.interfaces import PhaseEstimate, as_fitted
 from mixip.noise import whiten
 from mixip.validation import (
@@ -370,11 +370,10 @@ class VelocityGridTracker:
         v = inv_chol @ cross                                              # L^-1 H S, (H, P, M)
         u = (inv_chol @ resid[:, :, None])[..., 0]                        # L^-1 r, (H, P)
         self.means += (u[:, None, :] @ v)[:, 0]                          # eq. 3.17
-        gemm, covs = lapack_routines()[2], self.covs
-        if not covs.flags.c_contiguous:            # gemm writes in place only into these
-            self.covs = covs = np.ascontiguousarray(covs)
-        for i in range(h):     # eq. 3.18, Sigma - V^T V in place by BLAS (Sigma symmetric)
-            gemm(-1.0, v[i].T, v[i].T, beta=1.0, c=covs[i].T, trans_b=1, overwrite_c=1)
+        if not self.covs.flags.c_contiguous:       # downdate writes in place only into these
+            self.covs = np.ascontiguousarray(self.covs)
+        for i in range(h):                         # eq. 3.18, Sigma - V^T V in place
+            downdate(self.covs[i], v[i])
         log_det = np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
         return -0.5 * (np.einsum("hp,hp->h", u, u) + 2.0 * log_det + p * LOG_2PI)
 

@@ -151,12 +151,27 @@ class ArmKinematics:
         tcp : ndarray, shape (4, 4)
         jacobian : ndarray, shape (6, 6)
         """
-        (x, y, z, p), joints = self._chain(q)
+        frame, columns = self.jacobian_columns(q)
+        return _transform(frame), np.array(columns).T
+
+    def jacobian_columns(self, q: np.ndarray) -> tuple[list[list[float]],
+                                                        list[tuple[float, ...]]]:
+        """The TCP's frame and the Jacobian's columns at ``q``, in Python floats.
+
+        Returns
+        -------
+        frame : list of 4 lists of 3 floats
+            The TCP's x, y and z axes and its position (as :meth:`_chain`).
+        columns : list of 6 tuples of 6 floats
+            Column ``i`` of :meth:`jacobian`: ``(z_i x (p - o_i), z_i)``.
+        """
+        frame, joints = self._chain(q)
+        p = frame[3]
         columns = []
         for (ax, ay, az), (ox, oy, oz) in joints:
             lx, ly, lz = p[0] - ox, p[1] - oy, p[2] - oz
             columns.append((ay * lz - az * ly, az * lx - ax * lz, ax * ly - ay * lx, ax, ay, az))
-        return _transform((x, y, z, p)), np.array(columns).T
+        return frame, columns
 
     def solve(self, target: np.ndarray, q: np.ndarray, *, iterations: int, damping: float,
               tolerance: float) -> tuple[np.ndarray, float]:

@@ -111,17 +111,15 @@ class TopDownTCP:
         -------
         values, rates : ndarray, shape (4,)
         """
-        (x, _, _, p), joints = self.arm._chain(q)
-        rates = np.asarray(qd, dtype=float).tolist()
+        (x, _, _, p), columns = self.arm.jacobian_columns(q)
         vx = vy = vz = wz = 0.0
-        # the Jacobian's rows used, in floats: joint i adds qd_i (z_i x (p - o_i)) to the
-        # linear velocity and qd_i z_i to the angular one
-        for ((ax, ay, az), (ox, oy, oz)), rate in zip(joints, rates, strict=True):
-            lx, ly, lz = p[0] - ox, p[1] - oy, p[2] - oz
-            vx += rate * (ay * lz - az * ly)
-            vy += rate * (az * lx - ax * lz)
-            vz += rate * (ax * ly - ay * lx)
-            wz += rate * az
+        # the Jacobian's rows used (linear velocity, yaw rate), in floats
+        for (jx, jy, jz, _, _, jyaw), rate in zip(columns, np.asarray(qd, dtype=float).tolist(),
+                                                  strict=True):
+            vx += rate * jx
+            vy += rate * jy
+            vz += rate * jz
+            wz += rate * jyaw
         return self._values(x, p, False), np.array([vx, vy, vz, wz])
 
     def joints(self, values: np.ndarray, seed: np.ndarray) -> np.ndarray:

@@ -12,6 +12,7 @@ from scipy import stats
 from mixip.gaussian import (
     BlockPosterior,
     DeferredPosterior,
+    downdate,
     Regression,
     logsumexp,
     mixture_moments,
@@ -259,3 +260,17 @@ def test_deferred_posterior_computes_its_covariances_once_when_read():
     assert replaced.covs is covs and len(calls) == 1
     with pytest.raises(ValueError, match="low_rank must be None"):
         DeferredPosterior(means, compute, np.zeros(2), 2, low_rank=object())
+
+
+def test_downdate_subtracts_v_t_v_in_place_and_refuses_a_copy():
+    gen = np.random.default_rng(3)
+    a = gen.normal(size=(7, 7))
+    cov = a @ a.T + 7.0 * np.eye(7)
+    v = gen.normal(size=(2, 7))
+    expected = cov - v.T @ v
+    out = cov.copy()
+    downdate(out, v)
+    np.testing.assert_allclose(out, expected, rtol=0, atol=1e-13)
+    np.testing.assert_array_equal(out, out.T)
+    with pytest.raises(ValueError, match="C-contiguous covariance"):
+        downdate(np.asfortranarray(cov)[:, :], v)
