@@ -35,8 +35,12 @@ import numpy as np
 
 __all__ = ["CORRELATION_GRID", "check_correlation", "whiten", "whiten_step"]
 
-#: Candidate correlations of consecutive readings' noise for the cross-validation.
-CORRELATION_GRID = (0.0, 0.5, 0.8, 0.9, 0.95, 0.98)
+#: Candidate correlations of consecutive readings' noise for the cross-validation. Not
+#: 0.98: a correlation length of 50 readings leaves a prefix little more than its first
+#: reading and its increments; where the cross-validation of 40 demonstrations chose it
+#: (wide-speed, rest-start, pause, recognition training sets 3 and 4) the grid without it
+#: predicted about as well (docs/theory.md) and recognised better.
+CORRELATION_GRID = (0.0, 0.5, 0.8, 0.9, 0.95)
 
 
 def check_correlation(value: object, name: str = "noise_correlation") -> float:
