@@ -12,8 +12,8 @@ from scipy import stats
 from mixip.gaussian import (
     BlockPosterior,
     DeferredPosterior,
-    downdate,
     Regression,
+    downdate,
     logsumexp,
     mixture_moments,
     mvn_logpdf,
