@@ -79,7 +79,7 @@ with state constraints"), so readings past the end give phase 1.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from statistics import NormalDist
 from typing import Any
@@ -751,7 +751,9 @@ def velocity_hypotheses(prior: BlockPosterior, velocity: VelocityPrior, n_hypoth
 
 def merge_hypotheses(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarray,
                      component: np.ndarray, n_components: int, n_dofs: int, *,
-                     skip: int = 0, deferred: bool = False) -> BlockPosterior:
+                     skip: int = 0, deferred: bool = False,
+                     frozen: Mapping[int, tuple[np.ndarray, np.ndarray]] | None = None
+                     ) -> BlockPosterior:
     """One Gaussian per component from weighted Gaussian hypotheses (moment matching).
 
     Component ``k``'s hypotheses ``h`` (``component[h] == k``) with weights ``w_h``
@@ -766,7 +768,7 @@ def merge_hypotheses(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarra
     log_weights : ndarray, shape (H,)
     component : ndarray of int, shape (H,)
         The component of each hypothesis, non-decreasing (a component's hypotheses are
-        adjacent); every one of ``0 .. n_components - 1`` has one.
+        adjacent); every one of ``0 .. n_components - 1`` has one, or is in ``frozen``.
     n_components : int
     n_dofs : int
         ``P``.
@@ -780,6 +782,10 @@ def merge_hypotheses(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarra
         :class:`~mixip.gaussian.DeferredPosterior`): the means are needed at every
         reading, the covariances rarely. The caller must then never modify ``means`` or
         ``covs`` in place afterwards.
+    frozen : mapping of int to (ndarray, ndarray), optional
+        Components without hypotheses (retired by :class:`JointPhaseTracker`): their
+        state's mean ``(S,)`` and covariance ``(S, S)``, taken as they are, with log weight
+        ``-inf``.
 
     Returns
     -------
@@ -791,9 +797,14 @@ def merge_hypotheses(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarra
     out_means = np.empty((n_components, s))
     out_log_w = np.empty(n_components)
     bounds = np.searchsorted(component, np.arange(n_components + 1))
-    shares = []                         # per component: (first, end, weights or None)
+    frozen = frozen or {}
+    shares = []                 # per component: (first, end, weights or None, or frozen cov)
     for c in range(n_components):
         a, b = int(bounds[c]), int(bounds[c + 1])
+        if a == b:                                                      # retired
+            out_means[c], out_log_w[c] = frozen[c][0], -math.inf
+            shares.append((a, b, frozen[c][1]))
+            continue
         if b - a == 1:                                                  # one: itself
             out_means[c], out_log_w[c] = means[a], log_weights[a]
             shares.append((a, b, None))
@@ -810,6 +821,9 @@ def merge_hypotheses(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarra
     def merged_covs() -> np.ndarray:
         out = np.empty((n_components, s, s))
         for c, (a, b, w) in enumerate(shares):
+            if a == b:
+                out[c] = w                                              # a frozen covariance
+                continue
             if w is None:
                 out[c] = covs[a]
                 continue
@@ -870,6 +884,15 @@ class JointPhaseTracker:
         After each reading, hypotheses whose log weight is more than ``prune`` nats below
         the best are dropped (a :class:`JointEKF` only; each mixture component keeps its
         best one). ``None`` keeps all.
+    retire : float or None
+        After each reading (and pruning), a mixture component whose best hypothesis is
+        more than ``retire`` nats below the best of all is retired (a :class:`JointEKF`
+        only): its filters are dropped, so it costs nothing from then on, and it is frozen
+        at its most probable hypothesis, the state its weights posterior keeps, and
+        that hypothesis's phase, which ``per_component`` keeps reporting. Its log weight
+        becomes ``-inf`` (its responsibility was already an exact 0 below 745 nats). A
+        retired component does not come back; the last live one is never retired.
+        ``None`` retires none.
 
     Attributes
     ----------
@@ -877,16 +900,19 @@ class JointPhaseTracker:
         The joint filter, inspectable between readings.
     component : ndarray of int, shape (H,)
         The mixture component of each of the filter's live components.
+    retired : dict of int to float
+        The retired components and the phase each was frozen at.
     """
 
     def __init__(self, model: Any, make_filter: Callable[[], JointEKF | JointEnsemble],
                  n_hypotheses: int = 1, *, share_posterior: bool = True,
-                 prune: float | None = None) -> None:
+                 prune: float | None = None, retire: float | None = None) -> None:
         self.model = model
         self._make_filter = make_filter
         self._n_hypotheses = n_hypotheses
         self._share = share_posterior
         self._prune = prune
+        self._retire = retire
         self.reset()
 
     def reset(self) -> None:
@@ -894,15 +920,38 @@ class JointPhaseTracker:
         self.filter = self._make_filter()
         self._n_components = self.filter.log_weights.size // self._n_hypotheses
         self.component = np.repeat(np.arange(self._n_components), self._n_hypotheses)
+        self.retired: dict[int, float] = {}
+        self._frozen: dict[int, tuple[np.ndarray, np.ndarray]] = {}   # state mean, cov
         self._started = False
 
     def _analyse(self, z: np.ndarray) -> None:
         self.filter.update(z)
+        if not isinstance(self.filter, JointEKF):
+            return
         if self._prune is not None and self._n_hypotheses > 1:
             keep = hypotheses_to_keep(self.filter.log_weights, self.component, self._prune)
             if keep is not None:
                 self.filter.keep(keep)
                 self.component = self.component[keep]
+        if self._retire is not None and len(self.retired) < self._n_components - 1:
+            self._retire_components(self._retire)
+
+    def _retire_components(self, retire: float) -> None:
+        """Retire the components more than ``retire`` nats below the best (see the class)."""
+        f, lw = self.filter, self.filter.log_weights
+        best = np.full(self._n_components, -np.inf)
+        np.maximum.at(best, self.component, lw)
+        gone = np.flatnonzero(np.isfinite(best) & (best < lw.max() - retire))
+        if gone.size == 0:
+            return
+        for c in gone:
+            own = np.flatnonzero(self.component == c)
+            top = own[np.argmax(lw[own])]
+            self._frozen[int(c)] = (f.means[top].copy(), f.covs[top].copy())
+            self.retired[int(c)] = float(f.means[top, 0])
+        keep = ~np.isin(self.component, gone)
+        f.keep(keep)
+        self.component = self.component[keep]
 
     def update(self, reading: np.ndarray, *, phase: float | None = None,
                t: float | None = None, posterior: BlockPosterior | None = None
@@ -945,13 +994,20 @@ class JointPhaseTracker:
         resp /= resp.sum()
         phase = float(resp @ tau)
         spread = float(resp @ (var + (tau - phase) ** 2))
-        if self._n_hypotheses == 1:
+        if self._n_hypotheses == 1 and not self.retired:
             per_component = tau.copy()
         else:                                   # weighted over each component's hypotheses
-            k = self._n_components
-            mass = np.bincount(self.component, weights=resp, minlength=k)
-            per_component = np.bincount(self.component, weights=resp * tau, minlength=k) \
-                / np.maximum(mass, np.finfo(float).tiny)
+            # by their weights within the component: a component far below the best has
+            # responsibilities that are all an exact 0, but a phase of its own
+            k, component = self._n_components, self.component
+            top = np.full(k, -np.inf)
+            np.maximum.at(top, component, lw)
+            within = np.exp(lw - top[component])
+            mass = np.bincount(component, weights=within, minlength=k)
+            per_component = np.bincount(component, weights=within * tau, minlength=k) \
+                / np.maximum(mass, 1.0)
+            for c, frozen_phase in self.retired.items():
+                per_component[c] = frozen_phase
         return PhaseEstimate(min(max(phase, 0.0), 1.0), float(np.sqrt(spread)),
                              float(resp @ vel), per_component,
                              self.weights_posterior() if self._share else None)
@@ -977,10 +1033,10 @@ class JointPhaseTracker:
             covs = 0.5 * (covs + covs.transpose(0, 2, 1))
         log_w = np.asarray(f.log_weights, dtype=float)
         p = self.model.n_observed_dofs
-        if self._n_hypotheses == 1:
+        if self._n_hypotheses == 1 and not self.retired:
             return BlockPosterior(means[:, skip:], covs[:, skip:, skip:], log_w, p)
         return merge_hypotheses(means, covs, log_w, self.component, self._n_components, p,
-                                skip=skip, deferred=True)
+                                skip=skip, deferred=True, frozen=self._frozen)
 
     def batch(self, observed_rows: np.ndarray, phases: np.ndarray | None) -> np.ndarray:
         """Phases of a whole prefix, shape ``(n_steps,)``, from a fresh filter.
@@ -1142,6 +1198,15 @@ class BayesianIP(_JointEstimator):
         Once a task is recognised its rivals then cost one filter each, and report that
         filter's phase and weights as their own (``per_component``: the rival's phase *if*
         it were the task, at a posterior weight below 4e-18). ``None`` keeps all ``K G``.
+    retire : float or None
+        A mixture component whose best hypothesis falls more than ``retire`` nats below the
+        best of all is retired (> 0; default 1000): its filter is dropped and it is frozen
+        as it was (:class:`JointPhaseTracker`). Beyond 745 nats a weight is an exact 0 in
+        double precision, so with the default no merged moment, command or band changes
+        beyond rounding while the component would have stayed that far below; once a task
+        is recognised the rivals then cost nothing instead of one filter each (on
+        ``handover-tools``, four tasks, they fall 25,000-30,000 nats below by 30 % of an
+        episode). ``None`` keeps every component.
     """
 
     def __init__(self, *, expected_length: float | None = None, velocity_spread: float = 0.3,
@@ -1149,12 +1214,14 @@ class BayesianIP(_JointEstimator):
                  min_speed: float = 0.5, max_speed: float = 2.0,
                  initial_phase_std: float = 0.02, phase_noise: float = 0.01,
                  velocity_noise: float = 0.005, noise_scale: float = 16.0,
-                 share_posterior: bool = True, prune: float | None = 40.0) -> None:
+                 share_posterior: bool = True, prune: float | None = 40.0,
+                 retire: float | None = 1000.0) -> None:
         super().__init__(expected_length, velocity_spread, velocity_weights, min_speed,
                          max_speed, initial_phase_std, phase_noise, velocity_noise,
                          noise_scale, share_posterior)
         self.n_velocities = check_int(n_velocities, "n_velocities", minimum=1)
         self.prune = None if prune is None else check_positive_float(prune, "prune")
+        self.retire = None if retire is None else check_positive_float(retire, "retire")
 
     def start(self, model: Any) -> JointPhaseTracker:
         """Return a fresh tracker for a :class:`~mixip.interfaces.FittedModel` (or a model)."""
@@ -1168,11 +1235,13 @@ class BayesianIP(_JointEstimator):
         return JointPhaseTracker(model, lambda: JointEKF(
             prior, model.basis, residual * self.noise_scale,
             initial_velocity=(v_means, v_stds), velocity_cross=cross, **options),
-            self.n_velocities, share_posterior=self.share_posterior, prune=self.prune)
+            self.n_velocities, share_posterior=self.share_posterior, prune=self.prune,
+            retire=self.retire)
 
     def params(self) -> dict[str, Any]:
         """The constructor parameters (JSON-serialisable)."""
-        return {**super().params(), "n_velocities": self.n_velocities, "prune": self.prune}
+        return {**super().params(), "n_velocities": self.n_velocities, "prune": self.prune,
+                "retire": self.retire}
 
 
 class EnsembleBIP(_JointEstimator):

@@ -322,8 +322,9 @@ def test_pruning_drops_hypotheses_and_changes_nothing_visible():
     model = mixip.InteractionPrimitives(observed="leader", n_basis=10, phase="bip").fit(
         tasks.demonstrations(range(30)))
     traj = tasks.trajectories[31][:, :6]
-    pruned = model.backends_["phase"][1].start(model)
-    full = model.with_phase("bip", {"prune": None}).backends_["phase"][1].start(model)
+    pruned = model.with_phase("bip", {"retire": None}).backends_["phase"][1].start(model)
+    full = model.with_phase("bip", {"prune": None, "retire": None}).backends_["phase"][
+        1].start(model)
     sizes = []
     for row in traj[: 2 * len(traj) // 3]:
         a, b = pruned.update(row), full.update(row)
@@ -345,6 +346,80 @@ def test_pruning_drops_hypotheses_and_changes_nothing_visible():
     assert set(pruned.component.tolist()) == {0, 1}
     with pytest.raises(ValueError, match="prune"):
         mixip.plugins.bayesian_ip.BayesianIP(prune=0.0)
+
+
+def test_retiring_a_hopeless_task_changes_nothing_but_its_cost():
+    """A task 1000 nats below weighs an exact 0: retiring it changes nothing beyond rounding."""
+    tasks = synthetic_handover(40, n_tasks=2, rng=4)
+    model = mixip.InteractionPrimitives(observed="leader", n_basis=10, phase="bip").fit(
+        tasks.demonstrations(range(30)))
+    traj = tasks.trajectories[31][:, :6]
+    retiring = model.backends_["phase"][1].start(model)                 # the default, 1000
+    keeping = model.with_phase("bip", {"retire": None}).backends_["phase"][1].start(model)
+    loser = 1 - tasks.labels[31]
+    frozen_at = None
+    for row in traj[: 2 * len(traj) // 3]:
+        a, b = retiring.update(row), keeping.update(row)
+        assert a.phase == pytest.approx(b.phase, abs=1e-12)
+        assert a.std == pytest.approx(b.std, abs=1e-12)
+        assert a.velocity == pytest.approx(b.velocity, rel=1e-12)
+        np.testing.assert_allclose(a.posterior.responsibilities, b.posterior.responsibilities,
+                                   rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.posterior.responsibilities @ a.posterior.means,
+                                   b.posterior.responsibilities @ b.posterior.means,
+                                   rtol=0, atol=1e-12)
+        if loser in retiring.retired:
+            if frozen_at is None:          # the step it was retired: it was the same then
+                frozen_at = a.per_component[loser]
+                assert frozen_at == pytest.approx(b.per_component[loser], abs=1e-12)
+                lw = keeping.filter.log_weights
+                gap = lw.max() - lw[keeping.component == loser].max()
+                assert 1000.0 < gap < 2000.0
+            assert a.per_component[loser] == frozen_at        # frozen from then on
+            assert a.posterior.log_weights[loser] == -np.inf
+            assert set(retiring.component.tolist()) == {1 - loser}
+        else:
+            np.testing.assert_allclose(a.per_component, b.per_component, rtol=0, atol=1e-12)
+    assert frozen_at is not None, "the losing task was never 1000 nats below"
+    # its weights posterior is the frozen state's; the band reads it without error
+    assert np.all(np.isfinite(a.posterior.covs[loser]))
+    with pytest.raises(ValueError, match="retire"):
+        BayesianIP(retire=-1.0)
+
+
+def test_the_winning_task_is_never_retired():
+    """With a tiny threshold every rival goes at once, and the best task always stays."""
+    tasks = synthetic_handover(40, n_tasks=2, rng=4)
+    model = mixip.InteractionPrimitives(observed="leader", n_basis=10, phase="bip",
+                                        phase_params={"retire": 1e-9}).fit(
+        tasks.demonstrations(range(30)))
+    tracker = model.backends_["phase"][1].start(model)
+    for row in tasks.trajectories[30][:60, :6]:
+        estimate = tracker.update(row)
+        assert len(tracker.retired) <= 1 and tracker.component.size >= 1
+        assert np.isfinite(estimate.phase) and estimate.posterior.responsibilities.max() == 1.0
+    tracker.reset()
+    assert tracker.retired == {} and tracker.component.size == tracker.filter.means.shape[0]
+
+
+def test_per_component_phase_of_a_far_task_is_its_own():
+    """Weighted within the task, not by responsibilities that are all an exact 0."""
+    tasks = synthetic_handover(40, n_tasks=2, rng=4)
+    model = mixip.InteractionPrimitives(observed="leader", n_basis=10, phase="bip",
+                                        phase_params={"retire": None, "prune": None}).fit(
+        tasks.demonstrations(range(30)))
+    tracker = model.backends_["phase"][1].start(model)
+    loser = 1 - tasks.labels[31]
+    for row in tasks.trajectories[31][:80, :6]:
+        estimate = tracker.update(row)
+    f = tracker.filter
+    own = tracker.component == loser
+    lw = f.log_weights[own]
+    assert lw.max() < f.log_weights.max() - 800.0                   # exp underflows to 0
+    w = np.exp(lw - lw.max())
+    assert estimate.per_component[loser] == pytest.approx(w @ f.means[own, 0] / w.sum(),
+                                                          abs=1e-14)
+    assert estimate.per_component[loser] > 0.05
 
 
 # --------------------------------------------------------------------------- ensemble
