@@ -108,7 +108,7 @@ from mixip.validation import (
 __all__ = ["JointEKF", "JointEnsemble", "JointPhaseTracker", "BayesianIP", "EnsembleBIP",
            "VelocityPrior", "demonstrated_velocity_prior", "fixed_velocity_prior",
            "velocity_hypotheses", "demo_responsibilities", "demo_masses", "merge_hypotheses",
-           "hypotheses_to_keep",
+           "hypotheses_to_keep", "components_to_retire", "within_components",
            "DEFAULT_EXPECTED_LENGTH"]
 
 
@@ -866,6 +866,53 @@ def hypotheses_to_keep(log_weights: np.ndarray, component: np.ndarray, prune: fl
     return None if keep.all() else keep
 
 
+def components_to_retire(log_weights: np.ndarray, component: np.ndarray, n_components: int,
+                         retire: float) -> np.ndarray:
+    """The live components whose best hypothesis is more than ``retire`` nats below the best.
+
+    Parameters
+    ----------
+    log_weights : ndarray, shape (H,)
+    component : ndarray of int, shape (H,)
+    n_components : int
+    retire : float
+
+    Returns
+    -------
+    ndarray of int
+        The components to retire (never the best one's).
+    """
+    best = np.full(n_components, -np.inf)
+    np.maximum.at(best, component, log_weights)
+    return np.flatnonzero(np.isfinite(best) & (best < log_weights.max() - retire))
+
+
+def within_components(values: np.ndarray, log_weights: np.ndarray, component: np.ndarray,
+                      n_components: int) -> np.ndarray:
+    """Each component's mean of ``values`` over its hypotheses, weighted within it.
+
+    The weights are ``exp(log_weights - max over the component)``, so a component far
+    below the best, whose responsibilities are all an exact 0, still has its own mean.
+
+    Parameters
+    ----------
+    values, log_weights : ndarray, shape (H,)
+    component : ndarray of int, shape (H,)
+    n_components : int
+
+    Returns
+    -------
+    ndarray, shape (n_components,)
+        0 for a component without hypotheses.
+    """
+    top = np.full(n_components, -np.inf)
+    np.maximum.at(top, component, log_weights)
+    within = np.exp(log_weights - top[component])
+    mass = np.bincount(component, weights=within, minlength=n_components)
+    return np.bincount(component, weights=within * values, minlength=n_components) \
+        / np.maximum(mass, 1.0)
+
+
 # ----------------------------------------------------------------------------- trackers
 class JointPhaseTracker:
     """Per-session state of :class:`BayesianIP` and :class:`EnsembleBIP`.
@@ -887,12 +934,12 @@ class JointPhaseTracker:
     retire : float or None
         After each reading (and pruning), a mixture component whose best hypothesis is
         more than ``retire`` nats below the best of all is retired (a :class:`JointEKF`
-        only): its filters are dropped, so it costs nothing from then on, and it is frozen
-        at its most probable hypothesis, the state its weights posterior keeps, and
-        that hypothesis's phase, which ``per_component`` keeps reporting. Its log weight
-        becomes ``-inf`` (its responsibility was already an exact 0 below 745 nats). A
-        retired component does not come back; the last live one is never retired.
-        ``None`` retires none.
+        only): its filters are dropped, so it costs nothing from then on. It is frozen at
+        its most probable hypothesis: that state is its weights posterior from then on,
+        and its ``per_component`` phase goes on at that hypothesis's velocity (the
+        forecast without readings). Its log weight becomes ``-inf`` (its responsibility
+        was already an exact 0 below 745 nats). A retired component does not come back;
+        the best one is never retired. ``None`` retires none.
 
     Attributes
     ----------
@@ -900,8 +947,8 @@ class JointPhaseTracker:
         The joint filter, inspectable between readings.
     component : ndarray of int, shape (H,)
         The mixture component of each of the filter's live components.
-    retired : dict of int to float
-        The retired components and the phase each was frozen at.
+    retired : dict of int to int
+        The retired components and the number of readings when each was retired.
     """
 
     def __init__(self, model: Any, make_filter: Callable[[], JointEKF | JointEnsemble],
@@ -920,12 +967,14 @@ class JointPhaseTracker:
         self.filter = self._make_filter()
         self._n_components = self.filter.log_weights.size // self._n_hypotheses
         self.component = np.repeat(np.arange(self._n_components), self._n_hypotheses)
-        self.retired: dict[int, float] = {}
+        self.retired: dict[int, int] = {}
         self._frozen: dict[int, tuple[np.ndarray, np.ndarray]] = {}   # state mean, cov
+        self._n_readings = 0
         self._started = False
 
     def _analyse(self, z: np.ndarray) -> None:
         self.filter.update(z)
+        self._n_readings += 1
         if not isinstance(self.filter, JointEKF):
             return
         if self._prune is not None and self._n_hypotheses > 1:
@@ -939,16 +988,14 @@ class JointPhaseTracker:
     def _retire_components(self, retire: float) -> None:
         """Retire the components more than ``retire`` nats below the best (see the class)."""
         f, lw = self.filter, self.filter.log_weights
-        best = np.full(self._n_components, -np.inf)
-        np.maximum.at(best, self.component, lw)
-        gone = np.flatnonzero(np.isfinite(best) & (best < lw.max() - retire))
+        gone = components_to_retire(lw, self.component, self._n_components, retire)
         if gone.size == 0:
             return
         for c in gone:
             own = np.flatnonzero(self.component == c)
             top = own[np.argmax(lw[own])]
             self._frozen[int(c)] = (f.means[top].copy(), f.covs[top].copy())
-            self.retired[int(c)] = float(f.means[top, 0])
+            self.retired[int(c)] = self._n_readings
         keep = ~np.isin(self.component, gone)
         f.keep(keep)
         self.component = self.component[keep]
@@ -997,17 +1044,10 @@ class JointPhaseTracker:
         if self._n_hypotheses == 1 and not self.retired:
             per_component = tau.copy()
         else:                                   # weighted over each component's hypotheses
-            # by their weights within the component: a component far below the best has
-            # responsibilities that are all an exact 0, but a phase of its own
-            k, component = self._n_components, self.component
-            top = np.full(k, -np.inf)
-            np.maximum.at(top, component, lw)
-            within = np.exp(lw - top[component])
-            mass = np.bincount(component, weights=within, minlength=k)
-            per_component = np.bincount(component, weights=within * tau, minlength=k) \
-                / np.maximum(mass, 1.0)
-            for c, frozen_phase in self.retired.items():
-                per_component[c] = frozen_phase
+            per_component = within_components(tau, lw, self.component, self._n_components)
+            for c, at in self.retired.items():           # its forecast without readings
+                mean = self._frozen[c][0]
+                per_component[c] = min(mean[0] + (self._n_readings - at) * mean[1], 1.0)
         return PhaseEstimate(min(max(phase, 0.0), 1.0), float(np.sqrt(spread)),
                              float(resp @ vel), per_component,
                              self.weights_posterior() if self._share else None)

@@ -51,7 +51,8 @@ posterior, not the filtered ones.
 
 Cost per reading ``O(K G P N M)`` (``M = P N``). Hypotheses whose posterior falls more
 than ``prune`` nats below the best are no longer updated (a component keeps at least its
-best one).
+best one), and a component whose best falls more than ``retire`` nats below is retired
+(its filters dropped, as in :class:`~mixip.plugins.bayesian_ip.JointPhaseTracker`).
 """
 
 from __future__ import annotations
@@ -77,12 +78,14 @@ from mixip.validation import (
 from .bayesian_ip import (
     DEFAULT_EXPECTED_LENGTH,
     VelocityPrior,
+    components_to_retire,
     demo_masses,
     demo_responsibilities,
     demonstrated_velocity_prior,
     fixed_velocity_prior,
     hypotheses_to_keep,
     merge_hypotheses,
+    within_components,
 )
 
 __all__ = ["VelocityGrid", "VelocityGridTracker", "GridPrior", "LIVE_NATS",
@@ -259,6 +262,13 @@ class VelocityGridTracker:
     refine : bool
     share_posterior : bool
         See :class:`VelocityGrid`.
+    retire : float or None
+        After each reading (and pruning), a component whose best hypothesis is more than
+        ``retire`` nats below the best of all is retired: its filters are dropped, its
+        most probable filter's posterior is its weights posterior from then on, and its
+        ``per_component`` phase goes on at its velocity. Its log weight becomes ``-inf``
+        (its responsibility was already an exact 0 below 745 nats); it does not come
+        back, and the best component is never retired. ``None`` retires none.
 
     Attributes
     ----------
@@ -277,13 +287,16 @@ class VelocityGridTracker:
         Readings consumed since the last reset.
     n_refinements : int
         Grids refined since the last reset.
+    retired : dict of int to float
+        The retired components and the velocity each goes on at.
     """
 
     def __init__(self, model: Any, start: GridPrior, prune: float | None, refine: bool,
-                 share_posterior: bool) -> None:
+                 share_posterior: bool, retire: float | None = None) -> None:
         self.model = model
         self.prior = start
         self._prune = prune
+        self._retire = retire
         self._refine = refine
         self._share = share_posterior
         self._p = model.n_observed_dofs
@@ -306,6 +319,8 @@ class VelocityGridTracker:
         self._rows: list[np.ndarray] = []
         self.n_readings = 0
         self.n_refinements = 0
+        self.retired: dict[int, float] = {}
+        self._frozen: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def update(self, reading: np.ndarray, *, phase: float | None = None,
                t: float | None = None, posterior: BlockPosterior | None = None
@@ -347,9 +362,12 @@ class VelocityGridTracker:
         self.log_weights += self._condition(w_phi, w_z) + log_jacobian
         if self._prune is not None:
             self._drop_unlikely()
+        if self._retire is not None and len(self.retired) < self._k - 1:
+            self._retire_components(self._retire)
         if self._refine:
             for c in range(self._k):
-                self._refine_component(c)
+                if c not in self.retired:
+                    self._refine_component(c)
         return self._estimate()
 
     def _condition(self, phi: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -388,6 +406,20 @@ class VelocityGridTracker:
         keep = hypotheses_to_keep(self.log_weights, self.component, self._prune)
         if keep is not None:
             self._keep(keep)
+
+    def _retire_components(self, retire: float) -> None:
+        """Retire the components more than ``retire`` nats below the best (see the class)."""
+        lw = self.log_weights
+        gone = components_to_retire(lw, self.component, self._k, retire)
+        if gone.size == 0:
+            return
+        velocity = within_components(self.velocities, lw, self.component, self._k)
+        for c in gone:
+            own = np.flatnonzero(self.component == c)
+            top = own[np.argmax(lw[own])]
+            self._frozen[int(c)] = (self.means[top].copy(), self.covs[top].copy())
+            self.retired[int(c)] = float(velocity[c])
+        self._keep(~np.isin(self.component, gone))
 
     def _refine_component(self, c: int) -> None:
         """A finer grid for component ``c`` when its mass spans at most half of its grid."""
@@ -440,10 +472,11 @@ class VelocityGridTracker:
         w = self._responsibilities()
         phase = float(w @ tau)
         spread = float(w @ (tau - phase) ** 2)
-        bounds = np.searchsorted(self.component, np.arange(self._k + 1))
-        per_component = np.array([
-            float(w[a:b] @ tau[a:b]) / max(float(w[a:b].sum()), np.finfo(float).tiny)
-            for a, b in zip(bounds[:-1], bounds[1:], strict=True)])
+        # weighted within each component: one far below the best has responsibilities that
+        # are all an exact 0, but a phase of its own
+        per_component = within_components(tau, self.log_weights, self.component, self._k)
+        for c, velocity in self.retired.items():
+            per_component[c] = min((self.n_readings - 1) * velocity, 1.0)
         return PhaseEstimate(min(max(phase, 0.0), 1.0), math.sqrt(max(spread, 0.0)),
                              float(w @ self.velocities), per_component,
                              self.weights_posterior() if self._share else None)
@@ -451,7 +484,7 @@ class VelocityGridTracker:
     def weights_posterior(self) -> BlockPosterior:
         """The posterior over the observed weights: per component, its filters moment-matched."""
         return merge_hypotheses(self.means, self.covs, self.log_weights, self.component,
-                                self._k, self._p)
+                                self._k, self._p, frozen=self._frozen)
 
     def batch(self, observed_rows: np.ndarray, phases: np.ndarray | None) -> np.ndarray:
         """Phases of a whole prefix, shape ``(n_steps,)``, from a fresh grid.
@@ -502,6 +535,12 @@ class VelocityGrid:
     prune : float or None
         Hypotheses whose log posterior falls this many nats below the best are no longer
         updated (> 0; default 40, a weight below 4e-18); ``None`` updates all.
+    retire : float or None
+        A mixture component whose best hypothesis falls this many nats below the best is
+        retired (> 0; default 1000, beyond the 745 nats at which a weight is an exact 0 in
+        double precision, so no merged moment, command or band changes beyond rounding
+        while it would have stayed that far below): its filters are dropped
+        (:class:`VelocityGridTracker`). ``None`` keeps every component.
     share_posterior : bool
         Hand the session the grid's posterior over the observed weights (default True);
         False: the session conditions at the reported phase.
@@ -522,7 +561,8 @@ class VelocityGrid:
                  max_speed: float = 1.1, bandwidth: float = 1.0, velocity_weights: bool = True,
                  expected_length: float | None = None, velocity_spread: float = 0.3,
                  refine: bool = True, prune: float | None = 40.0,
-                 share_posterior: bool = True, covariance_floor: float | None = 0.0) -> None:
+                 share_posterior: bool = True, covariance_floor: float | None = 0.0,
+                 retire: float | None = 1000.0) -> None:
         self.n_velocities = check_int(n_velocities, "n_velocities", minimum=1)
         self.min_speed = check_range(min_speed, "min_speed", 0.0, 1.0, open_low=True)
         self.max_speed = check_range(max_speed, "max_speed", 1.0)
@@ -538,6 +578,7 @@ class VelocityGrid:
             expected_length, "expected_length", 1.0, open_low=True)
         self.velocity_spread = check_positive_float(velocity_spread, "velocity_spread")
         self.prune = None if prune is None else check_positive_float(prune, "prune")
+        self.retire = None if retire is None else check_positive_float(retire, "retire")
         self.covariance_floor = None if covariance_floor is None else check_positive_float(
             covariance_floor, "covariance_floor", allow_zero=True)
 
@@ -564,7 +605,7 @@ class VelocityGrid:
                                          self.velocity_spread)
             start = GridPrior(prior, fixed, self.n_velocities)
         return VelocityGridTracker(model, start, self.prune, self.refine,
-                                   self.share_posterior)
+                                   self.share_posterior, self.retire)
 
     def params(self) -> dict[str, Any]:
         """The constructor parameters (JSON-serialisable)."""
@@ -574,4 +615,4 @@ class VelocityGrid:
                 "expected_length": self.expected_length,
                 "velocity_spread": self.velocity_spread, "refine": self.refine,
                 "prune": self.prune, "share_posterior": self.share_posterior,
-                "covariance_floor": self.covariance_floor}
+                "covariance_floor": self.covariance_floor, "retire": self.retire}

@@ -357,7 +357,7 @@ def test_retiring_a_hopeless_task_changes_nothing_but_its_cost():
     retiring = model.backends_["phase"][1].start(model)                 # the default, 1000
     keeping = model.with_phase("bip", {"retire": None}).backends_["phase"][1].start(model)
     loser = 1 - tasks.labels[31]
-    frozen_at = None
+    frozen_at, since = None, 0
     for row in traj[: 2 * len(traj) // 3]:
         a, b = retiring.update(row), keeping.update(row)
         assert a.phase == pytest.approx(b.phase, abs=1e-12)
@@ -375,7 +375,12 @@ def test_retiring_a_hopeless_task_changes_nothing_but_its_cost():
                 lw = keeping.filter.log_weights
                 gap = lw.max() - lw[keeping.component == loser].max()
                 assert 1000.0 < gap < 2000.0
-            assert a.per_component[loser] == frozen_at        # frozen from then on
+                assert retiring.retired == {loser: retiring._n_readings}
+            # from then on its phase is the forecast of its best hypothesis, no readings
+            velocity = retiring._frozen[loser][0][1]
+            assert a.per_component[loser] == pytest.approx(
+                min(frozen_at + since * velocity, 1.0), abs=1e-14)
+            since += 1
             assert a.posterior.log_weights[loser] == -np.inf
             assert set(retiring.component.tolist()) == {1 - loser}
         else:

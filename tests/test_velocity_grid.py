@@ -196,6 +196,44 @@ def test_mixture_recognises_the_task():
     assert right == 12
 
 
+def test_retiring_a_hopeless_task_changes_nothing_but_its_cost():
+    """A task 1000 nats below weighs an exact 0: retiring it changes nothing beyond rounding."""
+    tasks = synthetic_handover(48, n_tasks=3, rng=5)
+    model = mixip.InteractionPrimitives(observed="leader", n_basis=10).fit(
+        tasks.demonstrations(range(36)), labels=tasks.labels[:36])
+    traj = tasks.trajectories[40][:, :6]
+    retiring = VelocityGrid().start(model)                              # the default, 1000
+    keeping = VelocityGrid(retire=None).start(model)
+    first = {}
+    for row in traj[: 2 * len(traj) // 3]:
+        a, b = retiring.update(row), keeping.update(row)
+        assert a.phase == pytest.approx(b.phase, abs=1e-12)
+        assert a.std == pytest.approx(b.std, abs=1e-12)
+        np.testing.assert_allclose(a.posterior.responsibilities, b.posterior.responsibilities,
+                                   rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.posterior.responsibilities @ a.posterior.means,
+                                   b.posterior.responsibilities @ b.posterior.means,
+                                   rtol=0, atol=1e-12)
+        for c, velocity in retiring.retired.items():
+            assert c != tasks.labels[40]
+            assert a.posterior.log_weights[c] == -np.inf
+            assert a.per_component[c] == pytest.approx(
+                min((retiring.n_readings - 1) * velocity, 1.0), abs=1e-14)
+            if c not in first:                # retired now: it was the same a reading ago
+                first[c] = retiring.n_readings
+                lw = keeping.log_weights
+                assert lw.max() - lw[keeping.component == c].max() > 1000.0
+                assert a.per_component[c] == pytest.approx(b.per_component[c], abs=1e-12)
+        live = [c for c in range(3) if c not in retiring.retired]
+        np.testing.assert_allclose(a.per_component[live], b.per_component[live], rtol=0,
+                                   atol=1e-12)
+    assert len(first) == 2, "both rival tasks should fall 1000 nats below"
+    assert set(retiring.component.tolist()) == {tasks.labels[40]}
+    assert np.all(np.isfinite(a.posterior.covs))
+    with pytest.raises(ValueError, match="retire"):
+        VelocityGrid(retire=0.0)
+
+
 def test_pruning_changes_nothing_visible(data, model):
     rows = data.trajectories[46][:, :6]
     kept = VelocityGrid(prune=None).start(model)
