@@ -1043,6 +1043,8 @@ class JointPhaseTracker:
         spread = float(resp @ (var + (tau - phase) ** 2))
         if self._n_hypotheses == 1 and not self.retired:
             per_component = tau.copy()
+        elif self._n_components == 1:           # one task: its phase is the phase
+            per_component = np.array([phase])
         else:                                   # weighted over each component's hypotheses
             per_component = within_components(tau, lw, self.component, self._n_components)
             for c, at in self.retired.items():           # its forecast without readings
