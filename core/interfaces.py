@@ -198,6 +198,8 @@ class FittedModel:
         ``"agent[i]"`` name of every DOF.
     random_state : Any
         The model's ``random_state`` (seed for estimators that draw).
+    ridge : float
+        The weight fit's relative ridge (:func:`mixip.fitting.fit_weights`).
     """
 
     basis: Basis
@@ -212,6 +214,7 @@ class FittedModel:
     controlled_dofs: np.ndarray
     dof_names: tuple[str, ...]
     random_state: Any = None
+    ridge: float = 1e-6
 
     @property
     def n_observed_dofs(self) -> int:

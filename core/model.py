@@ -484,7 +484,8 @@ class InteractionPrimitives:
             noise_correlation=float(self.noise_correlation_), lengths=self.lengths_,
             observed_weights=self.weights_[:, self._obs_idx], regression=self._regression,
             observed_dofs=self.observed_dofs_, controlled_dofs=self.controlled_dofs_,
-            dof_names=tuple(self.dof_names_), random_state=self.random_state)
+            dof_names=tuple(self.dof_names_), random_state=self.random_state,
+            ridge=float(self.ridge))
 
     def _restore_regularisation(self) -> None:
         """Set ``covariance_floor_`` and ``noise_scale_`` of a loaded model from its state.

@@ -89,7 +89,7 @@ from .bayesian_ip import (
 )
 
 __all__ = ["VelocityGrid", "VelocityGridTracker", "GridPrior", "LIVE_NATS",
-           "FINEST_SPACING", "demonstrated_prior"]
+           "FINEST_SPACING", "demonstrated_prior", "fit_noise_covariance"]
 
 #: Silverman's rule of thumb, ``h = 1.06 sigma n^(-1/5)``
 _SILVERMAN = 1.06
@@ -106,7 +106,8 @@ def _spacing(velocities: np.ndarray) -> float:
     return float(velocities[-1] - velocities[0]) / (velocities.size - 1)
 
 
-def demonstrated_prior(model: Any, floor: float) -> BlockPosterior:
+def demonstrated_prior(model: Any, floor: float, *, subtract_fit_noise: bool = False
+                       ) -> BlockPosterior:
     """The model's Gaussians over the observed weights with the demonstrations' own covariance.
 
     Component ``k`` keeps its mean ``m_k`` and weight; its covariance becomes the
@@ -117,11 +118,20 @@ def demonstrated_prior(model: Any, floor: float) -> BlockPosterior:
     1e-10 * mean(diag(S_k))``: for one component exactly
     :func:`mixip.regularisation.regularised_covariance` at ``floor``.
 
+    With ``subtract_fit_noise`` the covariance the weight fit's own noise adds is taken out
+    first (:func:`fit_noise_covariance`, weighted by ``r_ik``): ``S_k - F_k``, its
+    eigenvalues raised to at least ``1e-6`` times the largest, is the method-of-moments
+    covariance of the weights the demonstrations would have without their readings' noise,
+    which the filters add again as the observation noise of each reading.
+
     Parameters
     ----------
     model : FittedModel
     floor : float
         Relative diagonal floor (>= 0).
+    subtract_fit_noise : bool
+        Take the weight fit's noise out of the sample covariance (needs the model's
+        ``lengths``).
 
     Returns
     -------
@@ -137,15 +147,65 @@ def demonstrated_prior(model: Any, floor: float) -> BlockPosterior:
     w = np.asarray(model.observed_weights, dtype=float)                  # (n, M)
     resp, _, d_k = demo_masses(prior, w, "for the grid's covariance; give "
                                "covariance_floor=None to use the model's")
+    if subtract_fit_noise and model.lengths is None:
+        raise ValueError("subtract_fit_noise needs the demonstrations' lengths, which this "
+                         "model (saved by an older version) does not have; fit it again or "
+                         "give subtract_fit_noise=False")
     covs = np.empty_like(prior.covs)
     for c in range(d_k.size):
         dev = w - prior.means[c]
         cov = (resp[:, c, None] * dev).T @ dev / d_k[c]
+        if subtract_fit_noise:
+            cov -= fit_noise_covariance(model.basis, model.lengths, resp[:, c],
+                                        model.observation_noise / model.noise_scale,
+                                        prior.n_dofs, ridge=model.ridge)
+            lam, vec = np.linalg.eigh(0.5 * (cov + cov.T))
+            cov = (vec * np.maximum(lam, 1e-6 * lam.max())) @ vec.T
         diag = np.diag(cov).copy()
         cov[np.diag_indices_from(cov)] += floor * diag + 1e-10 * max(float(diag.mean()),
                                                                       1e-300)
         covs[c] = cov
     return BlockPosterior(prior.means, covs, prior.log_weights, prior.n_dofs)
+
+
+def fit_noise_covariance(basis: Any, lengths: np.ndarray, masses: np.ndarray,
+                         residual: float, n_dofs: int, *, ridge: float = 1e-6) -> np.ndarray:
+    """The covariance the readings' noise gives the fitted weights, averaged over demonstrations.
+
+    The ridge fit ``w = G^-1 Phi^T y`` (``G = Phi^T Phi + lambda I``,
+    :func:`mixip.fitting.fit_weights`) of readings with white noise of variance ``r`` has
+    the error covariance ``r G^-1 Phi^T Phi G^-1`` per DOF; this is its mean over the
+    demonstrations, weighted by ``masses``, for each of ``n_dofs`` DOFs (block diagonal).
+
+    Parameters
+    ----------
+    basis : Basis
+    lengths : ndarray of int, shape (n,)
+        Readings of each demonstration (its phases ``linspace(0, 1, T)``).
+    masses : ndarray, shape (n,)
+        Non-negative weight of each demonstration.
+    residual : float
+        ``r``, the fit's mean squared residual.
+    n_dofs : int
+    ridge : float
+        The fit's relative ridge: ``lambda = ridge trace(Phi^T Phi) / N``.
+
+    Returns
+    -------
+    ndarray, shape (n_dofs N, n_dofs N)
+    """
+    masses = np.asarray(masses, dtype=float)
+    n_b = basis.n_basis
+    total = np.zeros((n_b, n_b))
+    for length, mass in zip(np.asarray(lengths, dtype=int), masses, strict=True):
+        if mass <= 0.0:
+            continue
+        phi = basis(np.linspace(0.0, 1.0, int(length)))
+        gram = phi.T @ phi
+        ridged = gram + ridge * np.trace(gram) / n_b * np.eye(n_b)
+        g_inv = np.linalg.inv(ridged)
+        total += mass * (g_inv @ gram @ g_inv)
+    return np.kron(np.eye(n_dofs), residual * total / masses.sum())
 
 
 class GridPrior:
@@ -555,6 +615,11 @@ class VelocityGrid:
         demonstrations' (the default, 0), the RMSE 2.35 / 2.38 / 1.18 and 2.24 / 1.20 /
         0.95 times the true-phase oracle's (10 held-out demonstrations; the other members
         in ``docs/theory.md``). The predictions still go through the model's regression.
+    subtract_fit_noise : bool
+        Take the weight fit's own noise out of the demonstrations' covariance
+        (:func:`demonstrated_prior`): each reading's noise is then counted once, by the
+        filter, instead of also in the spread of the fitted weights. Needs a
+        ``covariance_floor``.
     """
 
     def __init__(self, n_velocities: int = 24, *, min_speed: float = 0.9,
@@ -562,13 +627,14 @@ class VelocityGrid:
                  expected_length: float | None = None, velocity_spread: float = 0.3,
                  refine: bool = True, prune: float | None = 40.0,
                  share_posterior: bool = True, covariance_floor: float | None = 0.0,
-                 retire: float | None = 1000.0) -> None:
+                 retire: float | None = 1000.0, subtract_fit_noise: bool = False) -> None:
         self.n_velocities = check_int(n_velocities, "n_velocities", minimum=1)
         self.min_speed = check_range(min_speed, "min_speed", 0.0, 1.0, open_low=True)
         self.max_speed = check_range(max_speed, "max_speed", 1.0)
         self.bandwidth = check_positive_float(bandwidth, "bandwidth")
         for name, value in (("velocity_weights", velocity_weights), ("refine", refine),
-                            ("share_posterior", share_posterior)):
+                            ("share_posterior", share_posterior),
+                            ("subtract_fit_noise", subtract_fit_noise)):
             if not isinstance(value, bool):
                 raise ValueError(f"{name} must be True or False, got {value!r}")
         self.velocity_weights = velocity_weights
@@ -581,13 +647,18 @@ class VelocityGrid:
         self.retire = None if retire is None else check_positive_float(retire, "retire")
         self.covariance_floor = None if covariance_floor is None else check_positive_float(
             covariance_floor, "covariance_floor", allow_zero=True)
+        if subtract_fit_noise and covariance_floor is None:
+            raise ValueError("subtract_fit_noise=True takes the fit's noise out of the "
+                             "demonstrations' covariance, which covariance_floor=None does "
+                             "not use; give a covariance_floor (e.g. 0)")
+        self.subtract_fit_noise = subtract_fit_noise
 
     def start(self, model: Any) -> VelocityGridTracker:
         """Return a fresh tracker for a :class:`~mixip.interfaces.FittedModel` (or a model)."""
         model = as_fitted(model)
         if self.covariance_floor is not None:
             model = dataclasses.replace(model, observed_prior=demonstrated_prior(
-                model, self.covariance_floor))
+                model, self.covariance_floor, subtract_fit_noise=self.subtract_fit_noise))
         prior = model.observed_prior
         learned = None
         if self.expected_length is None:
@@ -615,4 +686,5 @@ class VelocityGrid:
                 "expected_length": self.expected_length,
                 "velocity_spread": self.velocity_spread, "refine": self.refine,
                 "prune": self.prune, "share_posterior": self.share_posterior,
-                "covariance_floor": self.covariance_floor, "retire": self.retire}
+                "covariance_floor": self.covariance_floor, "retire": self.retire,
+                "subtract_fit_noise": self.subtract_fit_noise}

@@ -10,7 +10,12 @@ from mixip.datasets import synthetic_handover
 from mixip.gaussian import BlockPosterior, logsumexp
 from mixip.noise import whiten
 from mixip.plugins.bayesian_ip import hypotheses_to_keep, merge_hypotheses
-from mixip.plugins.velocity_grid import GridPrior, VelocityGrid, demonstrated_prior
+from mixip.plugins.velocity_grid import (
+    GridPrior,
+    VelocityGrid,
+    demonstrated_prior,
+    fit_noise_covariance,
+)
 from mixip.regularisation import regularised_covariance
 
 
@@ -297,6 +302,58 @@ def test_demonstrations_of_one_length(data):
     for row in trajs[0][:80, :6]:
         est = tracker.update(row)
     assert np.isfinite(est.phase) and abs(est.phase - 79 / 99) < 0.05
+
+
+def test_fit_noise_covariance_is_the_ridge_fits_error_covariance():
+    """``r G^-1 Phi^T Phi G^-1`` per DOF, mass-weighted, and what repeated fits scatter by."""
+    basis = mixip.default_registries().basis.create("gaussian", n_basis=6)
+    lengths, masses, r = np.array([40, 55, 40]), np.array([1.0, 3.0, 0.0]), 0.02
+    got = fit_noise_covariance(basis, lengths, masses, r, 2, ridge=1e-3)
+    want = np.zeros((6, 6))
+    for length, mass in zip(lengths, masses, strict=True):
+        phi = basis(np.linspace(0.0, 1.0, length))
+        gram = phi.T @ phi
+        g_inv = np.linalg.inv(gram + 1e-3 * np.trace(gram) / 6 * np.eye(6))
+        want += mass * r * g_inv @ gram @ g_inv
+    want /= masses.sum()
+    np.testing.assert_allclose(got, np.kron(np.eye(2), want), rtol=1e-12, atol=0)
+    # the scatter of the weights mixip fits to noisy readings of one trajectory
+    from mixip.fitting import fit_weights
+    rng = np.random.default_rng(0)
+    clean = np.column_stack([np.sin(np.linspace(0.0, 3.0, 50)), np.linspace(0.0, 1.0, 50)])
+    demos = mixip.DemonstrationSet(
+        [clean + rng.normal(0.0, np.sqrt(r), (50, 2)) for _ in range(4000)],
+        [mixip.Agent("a", 1), mixip.Agent("b", 1)])
+    w = fit_weights(demos, basis, ridge=1e-3).weights
+    expected = fit_noise_covariance(basis, np.array([50]), np.ones(1), r, 2, ridge=1e-3)
+    np.testing.assert_allclose(np.cov(w.T), expected, rtol=0.1,
+                               atol=0.1 * np.abs(expected).max())
+
+
+def test_subtracting_the_fit_noise_from_the_demonstrations_covariance(data):
+    model = _fit(data)
+    fitted = model.fitted_
+    w = fitted.observed_weights
+    noise = fit_noise_covariance(fitted.basis, fitted.lengths, np.ones(len(w)),
+                                 fitted.observation_noise / fitted.noise_scale,
+                                 fitted.n_observed_dofs, ridge=fitted.ridge)
+    lam, vec = np.linalg.eigh(regularised_covariance(w, 0.0) - noise)
+    want = (vec * np.maximum(lam, 1e-6 * lam.max())) @ vec.T
+    want[np.diag_indices_from(want)] += 1e-10 * np.diag(want).mean()
+    got = demonstrated_prior(fitted, 0.0, subtract_fit_noise=True).covs[0]
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-12 * np.abs(want).max())
+    assert np.linalg.eigvalsh(got).min() > 0
+    assert np.trace(got) < np.trace(demonstrated_prior(fitted, 0.0).covs[0])
+    tracker = VelocityGrid(subtract_fit_noise=True, velocity_weights=False).start(model)
+    np.testing.assert_allclose(tracker.prior.covs[0], got, rtol=1e-12, atol=0)
+    with pytest.raises(ValueError, match="subtract_fit_noise=True .* covariance_floor=None"):
+        VelocityGrid(subtract_fit_noise=True, covariance_floor=None)
+    with pytest.raises(ValueError, match="subtract_fit_noise must be True or False"):
+        VelocityGrid(subtract_fit_noise=1)
+    import dataclasses
+    old = dataclasses.replace(fitted, lengths=None)
+    with pytest.raises(ValueError, match="subtract_fit_noise needs the demonstrations' len"):
+        demonstrated_prior(old, 0.0, subtract_fit_noise=True)
 
 
 def test_the_filters_start_from_the_demonstrations_covariance(data):
