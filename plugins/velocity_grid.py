@@ -617,9 +617,14 @@ class VelocityGrid:
         in ``docs/theory.md``). The predictions still go through the model's regression.
     subtract_fit_noise : bool
         Take the weight fit's own noise out of the demonstrations' covariance
-        (:func:`demonstrated_prior`): each reading's noise is then counted once, by the
-        filter, instead of also in the spread of the fitted weights. Needs a
-        ``covariance_floor``.
+        (:func:`demonstrated_prior`; default True): each reading's noise is then counted
+        once, by the filter, instead of also in the spread of the fitted weights. Ignored
+        with ``covariance_floor=None`` (the model's covariance) and for a model without
+        ``lengths`` (saved by an older version). On the benchmark family (100 held-out demonstrations per member) the
+        RMSE over the true-phase oracle went from 1.40 / 1.39 / 1.10 to 1.37 / 1.36 / 1.10
+        at 30 / 50 / 80 % observed (geometric means over the ten members; on `few` from
+        1.57 / 1.84 / 1.03 to 1.33 / 1.55 / 1.07, on rest-start at 50 % from 1.58 to
+        1.68) and the runs losing the phase from 28 to 24 of 1,000 (``docs/theory.md``).
     """
 
     def __init__(self, n_velocities: int = 24, *, min_speed: float = 0.9,
@@ -627,7 +632,7 @@ class VelocityGrid:
                  expected_length: float | None = None, velocity_spread: float = 0.3,
                  refine: bool = True, prune: float | None = 40.0,
                  share_posterior: bool = True, covariance_floor: float | None = 0.0,
-                 retire: float | None = 1000.0, subtract_fit_noise: bool = False) -> None:
+                 retire: float | None = 1000.0, subtract_fit_noise: bool = True) -> None:
         self.n_velocities = check_int(n_velocities, "n_velocities", minimum=1)
         self.min_speed = check_range(min_speed, "min_speed", 0.0, 1.0, open_low=True)
         self.max_speed = check_range(max_speed, "max_speed", 1.0)
@@ -647,10 +652,6 @@ class VelocityGrid:
         self.retire = None if retire is None else check_positive_float(retire, "retire")
         self.covariance_floor = None if covariance_floor is None else check_positive_float(
             covariance_floor, "covariance_floor", allow_zero=True)
-        if subtract_fit_noise and covariance_floor is None:
-            raise ValueError("subtract_fit_noise=True takes the fit's noise out of the "
-                             "demonstrations' covariance, which covariance_floor=None does "
-                             "not use; give a covariance_floor (e.g. 0)")
         self.subtract_fit_noise = subtract_fit_noise
 
     def start(self, model: Any) -> VelocityGridTracker:
@@ -658,7 +659,8 @@ class VelocityGrid:
         model = as_fitted(model)
         if self.covariance_floor is not None:
             model = dataclasses.replace(model, observed_prior=demonstrated_prior(
-                model, self.covariance_floor, subtract_fit_noise=self.subtract_fit_noise))
+                model, self.covariance_floor,
+                subtract_fit_noise=self.subtract_fit_noise and model.lengths is not None))
         prior = model.observed_prior
         learned = None
         if self.expected_length is None:

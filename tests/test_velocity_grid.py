@@ -346,8 +346,9 @@ def test_subtracting_the_fit_noise_from_the_demonstrations_covariance(data):
     assert np.trace(got) < np.trace(demonstrated_prior(fitted, 0.0).covs[0])
     tracker = VelocityGrid(subtract_fit_noise=True, velocity_weights=False).start(model)
     np.testing.assert_allclose(tracker.prior.covs[0], got, rtol=1e-12, atol=0)
-    with pytest.raises(ValueError, match="subtract_fit_noise=True .* covariance_floor=None"):
-        VelocityGrid(subtract_fit_noise=True, covariance_floor=None)
+    # the model's covariance (covariance_floor=None) and an old model file take it as it is
+    floored = VelocityGrid(covariance_floor=None, velocity_weights=False).start(model)
+    np.testing.assert_array_equal(floored.prior.covs, fitted.observed_prior.covs)
     with pytest.raises(ValueError, match="subtract_fit_noise must be True or False"):
         VelocityGrid(subtract_fit_noise=1)
     import dataclasses
@@ -366,7 +367,7 @@ def test_the_filters_start_from_the_demonstrations_covariance(data):
         np.testing.assert_allclose(own.covs[0], regularised_covariance(w, floor), rtol=1e-12,
                                    atol=1e-15)
         np.testing.assert_array_equal(own.means, fitted.observed_prior.means)
-    default = VelocityGrid(velocity_weights=False).start(model)
+    default = VelocityGrid(velocity_weights=False, subtract_fit_noise=False).start(model)
     np.testing.assert_allclose(default.prior.covs, demonstrated_prior(fitted, 0.0).covs,
                                rtol=1e-12, atol=1e-15)
     floored = VelocityGrid(velocity_weights=False, covariance_floor=None).start(model)
