@@ -620,11 +620,12 @@ class VelocityGrid:
         (:func:`demonstrated_prior`; default True): each reading's noise is then counted
         once, by the filter, instead of also in the spread of the fitted weights. Ignored
         with ``covariance_floor=None`` (the model's covariance) and for a model without
-        ``lengths`` (saved by an older version). On the benchmark family (100 held-out demonstrations per member) the
-        RMSE over the true-phase oracle went from 1.40 / 1.39 / 1.10 to 1.37 / 1.36 / 1.10
-        at 30 / 50 / 80 % observed (geometric means over the ten members; on `few` from
-        1.57 / 1.84 / 1.03 to 1.33 / 1.55 / 1.07, on rest-start at 50 % from 1.58 to
-        1.68) and the runs losing the phase from 28 to 24 of 1,000 (``docs/theory.md``).
+        ``lengths`` (saved by an older version). On the benchmark family (100 held-out
+        demonstrations per member) the RMSE over the true-phase oracle went from 1.40 /
+        1.39 / 1.10 to 1.37 / 1.36 / 1.10 at 30 / 50 / 80 % observed (geometric means
+        over the ten members; on ``few`` from 1.57 / 1.84 / 1.03 to 1.33 / 1.55 / 1.07, on
+        rest-start at 50 % from 1.58 to 1.68) and the runs losing the phase from 28 to 24
+        of 1,000 (``docs/theory.md``).
     """
 
     def __init__(self, n_velocities: int = 24, *, min_speed: float = 0.9,
