@@ -617,15 +617,16 @@ class VelocityGrid:
         in ``docs/theory.md``). The predictions still go through the model's regression.
     subtract_fit_noise : bool
         Take the weight fit's own noise out of the demonstrations' covariance
-        (:func:`demonstrated_prior`; default True): each reading's noise is then counted
-        once, by the filter, instead of also in the spread of the fitted weights. Ignored
-        with ``covariance_floor=None`` (the model's covariance) and for a model without
-        ``lengths`` (saved by an older version). On the benchmark family (100 held-out
-        demonstrations per member) the RMSE over the true-phase oracle went from 1.40 /
-        1.39 / 1.10 to 1.37 / 1.36 / 1.10 at 30 / 50 / 80 % observed (geometric means
-        over the ten members; on ``few`` from 1.57 / 1.84 / 1.03 to 1.33 / 1.55 / 1.07, on
-        rest-start at 50 % from 1.58 to 1.68) and the runs losing the phase from 28 to 24
-        of 1,000 (``docs/theory.md``).
+        (:func:`demonstrated_prior`): each reading's noise is then counted once, by the
+        filter, instead of also in the spread of the fitted weights. Ignored with
+        ``covariance_floor=None`` (the model's covariance) and for a model without
+        ``lengths`` (saved by an older version). Not the default: on the benchmark family
+        (100 held-out demonstrations per member) the RMSE over the true-phase oracle went
+        from 1.40 / 1.39 / 1.10 to 1.37 / 1.36 / 1.10 at 30 / 50 / 80 % observed
+        (geometric means over the ten members; on ``few`` from 1.57 / 1.84 / 1.03 to 1.33 /
+        1.55 / 1.07) and the runs losing the phase from 28 to 24 of 1,000, but the band of
+        ``calibration="cv"`` held 90-98 % of the truth at 27 of the 36 points instead of 33
+        (up to 99.5 %; ``docs/theory.md``).
     """
 
     def __init__(self, n_velocities: int = 24, *, min_speed: float = 0.9,
@@ -633,7 +634,7 @@ class VelocityGrid:
                  expected_length: float | None = None, velocity_spread: float = 0.3,
                  refine: bool = True, prune: float | None = 40.0,
                  share_posterior: bool = True, covariance_floor: float | None = 0.0,
-                 retire: float | None = 1000.0, subtract_fit_noise: bool = True) -> None:
+                 retire: float | None = 1000.0, subtract_fit_noise: bool = False) -> None:
         self.n_velocities = check_int(n_velocities, "n_velocities", minimum=1)
         self.min_speed = check_range(min_speed, "min_speed", 0.0, 1.0, open_low=True)
         self.max_speed = check_range(max_speed, "max_speed", 1.0)
