@@ -108,7 +108,7 @@ from mixip.validation import (
 __all__ = ["JointEKF", "JointEnsemble", "JointPhaseTracker", "BayesianIP", "EnsembleBIP",
            "VelocityPrior", "demonstrated_velocity_prior", "fixed_velocity_prior",
            "velocity_hypotheses", "demo_responsibilities", "demo_masses", "merge_hypotheses",
-           "hypotheses_to_keep", "components_to_retire", "within_components",
+           "hypotheses_to_keep", "retire_components", "within_components",
            "DEFAULT_EXPECTED_LENGTH"]
 
 
@@ -866,9 +866,18 @@ def hypotheses_to_keep(log_weights: np.ndarray, component: np.ndarray, prune: fl
     return None if keep.all() else keep
 
 
-def components_to_retire(log_weights: np.ndarray, component: np.ndarray, n_components: int,
-                         retire: float) -> np.ndarray:
-    """The live components whose best hypothesis is more than ``retire`` nats below the best.
+def _component_best(log_weights: np.ndarray, component: np.ndarray, n_components: int
+                    ) -> np.ndarray:
+    """Each component's largest log weight, shape ``(n_components,)`` (``-inf`` if none)."""
+    best = np.full(n_components, -np.inf)
+    np.maximum.at(best, component, log_weights)
+    return best
+
+
+def retire_components(log_weights: np.ndarray, component: np.ndarray, n_components: int,
+                      retire: float, means: np.ndarray, covs: np.ndarray
+                      ) -> tuple[dict[int, tuple[np.ndarray, np.ndarray]], np.ndarray | None]:
+    """The live components more than ``retire`` nats below the best, frozen at their best.
 
     Parameters
     ----------
@@ -876,15 +885,28 @@ def components_to_retire(log_weights: np.ndarray, component: np.ndarray, n_compo
     component : ndarray of int, shape (H,)
     n_components : int
     retire : float
+    means : ndarray, shape (H, S)
+    covs : ndarray, shape (H, S, S)
+        The hypotheses' states.
 
     Returns
     -------
-    ndarray of int
-        The components to retire (never the best one's).
+    frozen : dict of int to (ndarray, ndarray)
+        Per component to retire (never the best one's), copies of the mean ``(S,)`` and
+        covariance ``(S, S)`` of its most probable hypothesis.
+    keep : ndarray of bool, shape (H,), or None
+        The hypotheses of the components left; ``None`` when none is retired.
     """
-    best = np.full(n_components, -np.inf)
-    np.maximum.at(best, component, log_weights)
-    return np.flatnonzero(np.isfinite(best) & (best < log_weights.max() - retire))
+    best = _component_best(log_weights, component, n_components)
+    gone = np.flatnonzero(np.isfinite(best) & (best < log_weights.max() - retire))
+    if gone.size == 0:
+        return {}, None
+    frozen = {}
+    for c in gone:
+        own = np.flatnonzero(component == c)
+        top = own[np.argmax(log_weights[own])]
+        frozen[int(c)] = (means[top].copy(), covs[top].copy())
+    return frozen, ~np.isin(component, gone)
 
 
 def within_components(values: np.ndarray, log_weights: np.ndarray, component: np.ndarray,
@@ -905,8 +927,7 @@ def within_components(values: np.ndarray, log_weights: np.ndarray, component: np
     ndarray, shape (n_components,)
         0 for a component without hypotheses.
     """
-    top = np.full(n_components, -np.inf)
-    np.maximum.at(top, component, log_weights)
+    top = _component_best(log_weights, component, n_components)
     within = np.exp(log_weights - top[component])
     mass = np.bincount(component, weights=within, minlength=n_components)
     return np.bincount(component, weights=within * values, minlength=n_components) \
@@ -987,16 +1008,13 @@ class JointPhaseTracker:
 
     def _retire_components(self, retire: float) -> None:
         """Retire the components more than ``retire`` nats below the best (see the class)."""
-        f, lw = self.filter, self.filter.log_weights
-        gone = components_to_retire(lw, self.component, self._n_components, retire)
-        if gone.size == 0:
+        f = self.filter
+        frozen, keep = retire_components(f.log_weights, self.component, self._n_components,
+                                         retire, f.means, f.covs)
+        if keep is None:
             return
-        for c in gone:
-            own = np.flatnonzero(self.component == c)
-            top = own[np.argmax(lw[own])]
-            self._frozen[int(c)] = (f.means[top].copy(), f.covs[top].copy())
-            self.retired[int(c)] = self._n_readings
-        keep = ~np.isin(self.component, gone)
+        self._frozen.update(frozen)
+        self.retired.update(dict.fromkeys(frozen, self._n_readings))
         f.keep(keep)
         self.component = self.component[keep]
 

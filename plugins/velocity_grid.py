@@ -78,13 +78,13 @@ from mixip.validation import (
 from .bayesian_ip import (
     DEFAULT_EXPECTED_LENGTH,
     VelocityPrior,
-    components_to_retire,
     demo_masses,
     demo_responsibilities,
     demonstrated_velocity_prior,
     fixed_velocity_prior,
     hypotheses_to_keep,
     merge_hypotheses,
+    retire_components,
     within_components,
 )
 
@@ -195,15 +195,16 @@ def fit_noise_covariance(basis: Any, lengths: np.ndarray, masses: np.ndarray,
     ndarray, shape (n_dofs N, n_dofs N)
     """
     masses = np.asarray(masses, dtype=float)
+    lengths = np.asarray(lengths, dtype=int)
     n_b = basis.n_basis
     total = np.zeros((n_b, n_b))
-    for length, mass in zip(np.asarray(lengths, dtype=int), masses, strict=True):
+    for length in np.unique(lengths):                 # one solve per distinct length
+        mass = float(masses[lengths == length].sum())
         if mass <= 0.0:
             continue
         phi = basis(np.linspace(0.0, 1.0, int(length)))
         gram = phi.T @ phi
-        ridged = gram + ridge * np.trace(gram) / n_b * np.eye(n_b)
-        g_inv = np.linalg.inv(ridged)
+        g_inv = np.linalg.inv(gram + ridge * np.trace(gram) / n_b * np.eye(n_b))
         total += mass * (g_inv @ gram @ g_inv)
     return np.kron(np.eye(n_dofs), residual * total / masses.sum())
 
@@ -469,17 +470,15 @@ class VelocityGridTracker:
 
     def _retire_components(self, retire: float) -> None:
         """Retire the components more than ``retire`` nats below the best (see the class)."""
-        lw = self.log_weights
-        gone = components_to_retire(lw, self.component, self._k, retire)
-        if gone.size == 0:
+        frozen, keep = retire_components(self.log_weights, self.component, self._k, retire,
+                                         self.means, self.covs)
+        if keep is None:
             return
-        velocity = within_components(self.velocities, lw, self.component, self._k)
-        for c in gone:
-            own = np.flatnonzero(self.component == c)
-            top = own[np.argmax(lw[own])]
-            self._frozen[int(c)] = (self.means[top].copy(), self.covs[top].copy())
-            self.retired[int(c)] = float(velocity[c])
-        self._keep(~np.isin(self.component, gone))
+        velocity = within_components(self.velocities, self.log_weights, self.component,
+                                     self._k)
+        self._frozen.update(frozen)
+        self.retired.update({c: float(velocity[c]) for c in frozen})
+        self._keep(keep)
 
     def _refine_component(self, c: int) -> None:
         """A finer grid for component ``c`` when its mass spans at most half of its grid."""

@@ -51,6 +51,17 @@ def random_spd(rng: np.random.Generator, dim: int, scale: float = 1.0) -> np.nda
     return scale * (a @ a.T / dim + 0.1 * np.eye(dim))
 
 
+def assert_same_mixture_estimate(a, b, atol: float = 1e-12) -> None:
+    """Two ``PhaseEstimate`` agree: phase, std, responsibilities and the mixed weights' mean."""
+    assert a.phase == pytest.approx(b.phase, abs=atol)
+    assert a.std == pytest.approx(b.std, abs=atol)
+    np.testing.assert_allclose(a.posterior.responsibilities, b.posterior.responsibilities,
+                               rtol=0, atol=atol)
+    np.testing.assert_allclose(a.posterior.responsibilities @ a.posterior.means,
+                               b.posterior.responsibilities @ b.posterior.means,
+                               rtol=0, atol=atol)
+
+
 def stream_phase_errors(model, demo: np.ndarray) -> np.ndarray:
     """Stream ``demo`` (observed columns) through a new session without phases.
 

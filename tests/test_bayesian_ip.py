@@ -5,7 +5,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import stream_phase_errors
+from conftest import assert_same_mixture_estimate, stream_phase_errors
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
@@ -360,14 +360,8 @@ def test_retiring_a_hopeless_task_changes_nothing_but_its_cost():
     frozen_at, since = None, 0
     for row in traj[: 2 * len(traj) // 3]:
         a, b = retiring.update(row), keeping.update(row)
-        assert a.phase == pytest.approx(b.phase, abs=1e-12)
-        assert a.std == pytest.approx(b.std, abs=1e-12)
+        assert_same_mixture_estimate(a, b)
         assert a.velocity == pytest.approx(b.velocity, rel=1e-12)
-        np.testing.assert_allclose(a.posterior.responsibilities, b.posterior.responsibilities,
-                                   rtol=0, atol=1e-12)
-        np.testing.assert_allclose(a.posterior.responsibilities @ a.posterior.means,
-                                   b.posterior.responsibilities @ b.posterior.means,
-                                   rtol=0, atol=1e-12)
         if loser in retiring.retired:
             if frozen_at is None:          # the step it was retired: it was the same then
                 frozen_at = a.per_component[loser]

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import assert_same_mixture_estimate
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -212,13 +213,7 @@ def test_retiring_a_hopeless_task_changes_nothing_but_its_cost():
     first = {}
     for row in traj[: 2 * len(traj) // 3]:
         a, b = retiring.update(row), keeping.update(row)
-        assert a.phase == pytest.approx(b.phase, abs=1e-12)
-        assert a.std == pytest.approx(b.std, abs=1e-12)
-        np.testing.assert_allclose(a.posterior.responsibilities, b.posterior.responsibilities,
-                                   rtol=0, atol=1e-12)
-        np.testing.assert_allclose(a.posterior.responsibilities @ a.posterior.means,
-                                   b.posterior.responsibilities @ b.posterior.means,
-                                   rtol=0, atol=1e-12)
+        assert_same_mixture_estimate(a, b)
         for c, velocity in retiring.retired.items():
             assert c != tasks.labels[40]
             assert a.posterior.log_weights[c] == -np.inf
