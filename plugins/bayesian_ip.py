@@ -74,6 +74,15 @@ one reading never moves it backwards) and onto [0, 1]; the covariance is kept (e
 projection). A component of ``bip`` whose forecast phase reaches 1 has ended its
 movement: ``tau = 1`` is imposed as a perfect measurement (Simon 2010, "Kalman filtering
 with state constraints"), so readings past the end give phase 1.
+
+Subspace
+--------
+With fewer demonstrations than weights the prior's covariance is (to its jitter) of rank
+``n - 1``, and most of the ``O(D^2)`` work per reading goes to directions no reading can
+move. :class:`SubspaceEKF` runs the same filter over the coordinates of the
+demonstrations' span (:class:`~mixip.plugins.weight_subspace.WeightSubspace`, chosen by
+``BayesianIP(subspace=...)``), ``D = r + 3`` states, and maps its posterior back to the
+weights.
 """
 
 from __future__ import annotations
@@ -95,6 +104,7 @@ from mixip.gaussian import (
     logsumexp,
 )
 from mixip.interfaces import PhaseEstimate, as_fitted
+from mixip.plugins.weight_subspace import WeightSubspace
 from mixip.validation import (
     as_generator,
     check_given_phases,
@@ -105,8 +115,8 @@ from mixip.validation import (
     check_rows,
 )
 
-__all__ = ["JointEKF", "JointEnsemble", "JointPhaseTracker", "BayesianIP", "EnsembleBIP",
-           "VelocityPrior", "demonstrated_velocity_prior", "fixed_velocity_prior",
+__all__ = ["JointEKF", "SubspaceEKF", "JointEnsemble", "JointPhaseTracker", "BayesianIP",
+           "EnsembleBIP", "VelocityPrior", "demonstrated_velocity_prior", "fixed_velocity_prior",
            "velocity_hypotheses", "demo_responsibilities", "demo_masses", "merge_hypotheses",
            "hypotheses_to_keep", "retire_components", "within_components",
            "DEFAULT_EXPECTED_LENGTH"]
@@ -302,6 +312,29 @@ class JointEKF:
             jac[:, d, 2 + d * n:2 + (d + 1) * n] = phi
         return jac
 
+    def _innovation(self, means: np.ndarray, covs: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``h(s)`` ``(H, P)``, ``J Sigma`` ``(H, P, D)`` and the innovation covariances.
+
+        ``J Sigma J^T + alpha I_P``, shape ``(H, P, P)``.
+        """
+        h, d = means.shape
+        p, n = self.n_dofs, self.n_basis
+        phi, dphi = self._basis_and_derivative(means[:, 0])                  # (H, N)
+        w = means[:, 2:].reshape(h, p, n)
+        pred = (w @ phi[:, :, None])[..., 0]                                 # h(s), (H, P)
+        slope = (w @ dphi[:, :, None])[..., 0]                               # dh/dtau
+        # every hypothesis at once: a reading is small work, and one stacked call per
+        # product costs less than one call per hypothesis
+        # J Sigma = dh/dtau Sigma[0] + (I_P kron phi^T) Sigma[2:], shape (H, P, D)
+        js = (phi[:, None, None, :] @ covs[:, 2:].reshape(h, p, n, d))[:, :, 0, :]
+        js += slope[:, :, None] * covs[:, None, 0, :]
+        # innovation covariance J Sigma J^T + alpha I_P (inverse of eq. 3.19), (H, P, P)
+        innov = (js[:, :, 2:].reshape(h, p, p, n) @ phi[:, None, :, None])[..., 0]
+        innov += js[:, :, :1] * slope[:, None, :]
+        innov.reshape(h, p * p)[:, ::p + 1] += self._alpha                  # the diagonals
+        return pred, js, innov
+
     def update(self, z: np.ndarray) -> np.ndarray:
         """Condition every component's state on one reading (eq. 3.17-3.19 with ``J``).
 
@@ -321,24 +354,11 @@ class JointEKF:
         ValueError
             If an innovation covariance is not positive definite.
         """
-        h, d = self.means.shape
-        p, n = self.n_dofs, self.n_basis
         means = self.means
         # a new array, conditioned in place below: the forecast's, or a copy
         covs = self._forecast_covs() if self._ended is not None else self._covs.copy()
-        phi, dphi = self._basis_and_derivative(means[:, 0])                  # (H, N)
-        w = means[:, 2:].reshape(h, p, n)
-        pred = (w @ phi[:, :, None])[..., 0]                                 # h(s), (H, P)
-        slope = (w @ dphi[:, :, None])[..., 0]                               # dh/dtau
-        # every hypothesis at once: a reading is small work, and one stacked call per
-        # product costs less than one call per hypothesis
-        # J Sigma = dh/dtau Sigma[0] + (I_P kron phi^T) Sigma[2:], shape (H, P, D)
-        js = (phi[:, None, None, :] @ covs[:, 2:].reshape(h, p, n, d))[:, :, 0, :]
-        js += slope[:, :, None] * covs[:, None, 0, :]
-        # innovation covariance J Sigma J^T + alpha I_P (inverse of eq. 3.19), (H, P, P)
-        innov = (js[:, :, 2:].reshape(h, p, p, n) @ phi[:, None, :, None])[..., 0]
-        innov += js[:, :, :1] * slope[:, None, :]
-        innov.reshape(h, p * p)[:, ::p + 1] += self._alpha                  # the diagonals
+        pred, js, innov = self._innovation(means, covs)
+        h, p = pred.shape
         chol = _innovation_factor(innov, "EKF")
         chol_inv = np.linalg.inv(chol)                                       # L^-1
         v = chol_inv @ js                                                    # L^-1 J Sigma
@@ -378,6 +398,113 @@ class JointEKF:
     def phase_moments(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per component: phase mean, phase variance and velocity mean, each ``(K,)``."""
         return self.means[:, 0], np.maximum(self.covs[:, 0, 0], 0.0), self.means[:, 1]
+
+    def weights(self, posterior: BlockPosterior) -> BlockPosterior:
+        """The weights posterior of the states' weight block: ``posterior`` itself."""
+        return posterior
+
+
+class SubspaceEKF(JointEKF):
+    """:class:`JointEKF` over the coordinates of a :class:`WeightSubspace`.
+
+    The state of hypothesis ``h`` (of mixture component ``k``) is ``s = [tau, tau_dot, z,
+    1]`` of size ``D = r + 3``, with the weights ``w_o = A_k s[2:]``, ``A_k = [U_k, mu_k]``
+    (:attr:`WeightSubspace.affine`; the constant has variance 0, so no update moves it, and
+    the directions left out stay at their prior, :mod:`mixip.plugins.weight_subspace`).
+    The reading model and the update are those of :class:`JointEKF` with the Jacobian::
+
+        J = [ (I_P kron phi'(tau)^T) w_o ,  0 ,  (I_P kron phi(tau)^T) A_k ]     (P x D)
+
+    whose last column meets the constant's zero covariance. ``(I_P kron [phi, phi']^T)
+    A_k`` is one product of the basis rows with ``A_k`` per component and reading, and
+    ``h(s)`` and ``dh/dtau`` are its products with ``s[2:]``; the rest costs ``O(P D^2)``
+    per hypothesis instead of ``O(P (M + 2)^2)``.
+
+    Parameters
+    ----------
+    prior : BlockPosterior
+        Gaussians over the observed weights (``H`` rows, in weight space).
+    subspace : WeightSubspace
+        The coordinates of each mixture component.
+    component : ndarray of int, shape (H,)
+        The mixture component of each row, non-decreasing.
+    basis, alpha, initial_phase, initial_velocity, process_noise, velocity_bounds
+        As for :class:`JointEKF`.
+    velocity_cross : ndarray, shape (H, M), optional
+        The velocity's covariance with the weights (projected onto the coordinates).
+    """
+
+    def __init__(self, prior: BlockPosterior, subspace: WeightSubspace, component: np.ndarray,
+                 basis: Any, alpha: float, *, initial_phase: tuple[float, float],
+                 initial_velocity: tuple[Any, Any], process_noise: tuple[float, float],
+                 velocity_bounds: tuple[float, float],
+                 velocity_cross: np.ndarray | None = None) -> None:
+        z, s, c = subspace.project(prior.means, prior.covs, np.asarray(component, dtype=int),
+                                   velocity_cross)
+        super().__init__(BlockPosterior(z, s, prior.log_weights, 1), basis, alpha,
+                         initial_phase=initial_phase, initial_velocity=initial_velocity,
+                         process_noise=process_noise, velocity_bounds=velocity_bounds,
+                         velocity_cross=c)
+        self.subspace = subspace
+        self.n_dofs = prior.n_dofs
+        self.n_basis = prior.means.shape[1] // prior.n_dofs
+        p, n, r1 = self.n_dofs, self.n_basis, subspace.rank + 1
+        # A_k as (N, P (r + 1)): the basis rows times it give (I_P kron phi^T) A_k at once
+        self._affine = np.ascontiguousarray(
+            subspace.affine.reshape(-1, p, n, r1).transpose(0, 2, 1, 3).reshape(-1, n, p * r1))
+        self._set_component(np.asarray(component, dtype=int))
+
+    def _set_component(self, component: np.ndarray) -> None:
+        """The rows' components and each one's row range ``(k, first, end)``."""
+        self.component = component
+        bounds = np.searchsorted(component, np.arange(self._affine.shape[0] + 1))
+        self._ranges = [(k, int(bounds[k]), int(bounds[k + 1]))
+                        for k in range(self._affine.shape[0]) if bounds[k] < bounds[k + 1]]
+
+    def _linearised(self, means: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``h(s)`` ``(H, P)`` and the Jacobian ``J`` ``(H, P, D)`` at states ``(H, D)``."""
+        h, d = means.shape
+        p = self.n_dofs
+        phi, dphi = self._basis_and_derivative(means[:, 0])                  # (H, N)
+        rows = np.concatenate((phi, dphi))                                   # (2 H, N)
+        if len(self._ranges) == 1:                          # one task's rows (the usual)
+            both = (rows @ self._affine[self._ranges[0][0]]).reshape(2, h, p, d - 2)
+        else:
+            both = np.empty((2, h, p, d - 2))
+            for k, a, b in self._ranges:
+                both[:, a:b] = (rows[np.r_[a:b, h + a:h + b]] @ self._affine[k]).reshape(
+                    2, b - a, p, d - 2)
+        values = (both @ means[None, :, 2:, None])[..., 0]                   # (2, H, P)
+        jac = np.zeros((h, p, d))
+        jac[:, :, 0] = values[1]                                             # dh/dtau
+        jac[:, :, 2:] = both[0]
+        return values[0], jac
+
+    def _innovation(self, means: np.ndarray, covs: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        pred, jac = self._linearised(means)
+        js = jac @ covs                                                      # (H, P, D)
+        innov = js @ jac.transpose(0, 2, 1)
+        p = pred.shape[1]
+        innov.reshape(-1, p * p)[:, ::p + 1] += self._alpha
+        return pred, js, innov
+
+    def measure(self, means: np.ndarray) -> np.ndarray:
+        """Noise-free readings ``h(s)`` of states ``(H, D)`` of this filter's rows: ``(H, P)``."""
+        return self._linearised(means)[0]
+
+    def jacobian(self, means: np.ndarray) -> np.ndarray:
+        """The Jacobian ``dh/ds`` at states ``(H, D)`` of this filter's rows: ``(H, P, D)``."""
+        return self._linearised(means)[1]
+
+    def keep(self, mask: np.ndarray) -> None:
+        """Keep only the rows where ``mask`` (bool, ``(H,)``) is True."""
+        super().keep(mask)
+        self._set_component(self.component[mask])
+
+    def weights(self, posterior: BlockPosterior) -> BlockPosterior:
+        """The weights posterior of one over the coordinates, per mixture component."""
+        return self.subspace.weights(posterior)
 
 
 class JointEnsemble:
@@ -1094,9 +1221,11 @@ class JointPhaseTracker:
         log_w = np.asarray(f.log_weights, dtype=float)
         p = self.model.n_observed_dofs
         if self._n_hypotheses == 1 and not self.retired:
-            return BlockPosterior(means[:, skip:], covs[:, skip:, skip:], log_w, p)
-        return merge_hypotheses(means, covs, log_w, self.component, self._n_components, p,
-                                skip=skip, deferred=True, frozen=self._frozen)
+            merged = BlockPosterior(means[:, skip:], covs[:, skip:, skip:], log_w, p)
+        else:
+            merged = merge_hypotheses(means, covs, log_w, self.component, self._n_components,
+                                      p, skip=skip, deferred=True, frozen=self._frozen)
+        return f.weights(merged) if isinstance(f, JointEKF) else merged
 
     def batch(self, observed_rows: np.ndarray, phases: np.ndarray | None) -> np.ndarray:
         """Phases of a whole prefix, shape ``(n_steps,)``, from a fresh filter.
@@ -1190,7 +1319,8 @@ class BayesianIP(_JointEstimator):
     """Bayesian interaction primitives: an EKF over phase, velocity and weights.
 
     Campbell & Ben Amor (CoRL 2017); see the module docstring for the model and the
-    handling of mixtures. Cost per reading ``O(K G P N D)`` with ``D = P N + 2``.
+    handling of mixtures. Cost per reading ``O(K G P N D)`` with ``D = P N + 2``, or
+    ``O(K G P D^2)`` with ``D = r + 3`` in a subspace of ``r`` directions (``subspace``).
 
     Parameters
     ----------
@@ -1267,6 +1397,20 @@ class BayesianIP(_JointEstimator):
         is recognised the rivals then cost nothing instead of one filter each (on
         ``handover-tools``, four tasks, they fall 25,000-30,000 nats below by 30 % of an
         episode). ``None`` keeps every component.
+    subspace : float or None
+        Filter each component's weights in the span of its prior that readings can move
+        (:class:`SubspaceEKF`, :mod:`mixip.plugins.weight_subspace`): the eigen-directions
+        whose prior variance times the largest squared basis row is at most ``subspace``
+        times the filter's observation noise variance are left at their prior (in
+        ``(0, 1e-3]``; default ``1e-6``: every innovation, gain and likelihood changes by a
+        relative ``1e-6`` at most). It applies when at least half of the directions go,
+        as at covariance floor 0 with fewer demonstrations than half the weights, whose
+        directions outside the demonstrations hold ``1e-10`` of the mean variance;
+        otherwise, and with ``None``, the filter is over every weight. On the recorded
+        scenes' models (60 demonstrations, floor 0): 62 states instead of 122 and 182,
+        phases within 1.3e-8 and 4.7e-10 of the full filter's and a step of 310-320 µs
+        instead of 340-360 µs (``handover``, 30 bases) and 348 µs instead of 511 µs
+        (``brigade``, 20 bases).
     """
 
     def __init__(self, *, expected_length: float | None = None, velocity_spread: float = 0.3,
@@ -1275,13 +1419,15 @@ class BayesianIP(_JointEstimator):
                  initial_phase_std: float = 0.02, phase_noise: float = 0.01,
                  velocity_noise: float = 0.005, noise_scale: float = 16.0,
                  share_posterior: bool = True, prune: float | None = 40.0,
-                 retire: float | None = 1000.0) -> None:
+                 retire: float | None = 1000.0, subspace: float | None = 1e-6) -> None:
         super().__init__(expected_length, velocity_spread, velocity_weights, min_speed,
                          max_speed, initial_phase_std, phase_noise, velocity_noise,
                          noise_scale, share_posterior)
         self.n_velocities = check_int(n_velocities, "n_velocities", minimum=1)
         self.prune = None if prune is None else check_positive_float(prune, "prune")
         self.retire = None if retire is None else check_positive_float(retire, "retire")
+        self.subspace = None if subspace is None else check_range(subspace, "subspace", 0.0,
+                                                                  1e-3, open_low=True)
 
     def start(self, model: Any) -> JointPhaseTracker:
         """Return a fresh tracker for a :class:`~mixip.interfaces.FittedModel` (or a model)."""
@@ -1292,16 +1438,27 @@ class BayesianIP(_JointEstimator):
         options = self._filter_options(velocity)
         # the weight fit's residual, whatever noise scale the model chose for conditioning
         residual = model.observation_noise / model.noise_scale
-        return JointPhaseTracker(model, lambda: JointEKF(
-            prior, model.basis, residual * self.noise_scale,
-            initial_velocity=(v_means, v_stds), velocity_cross=cross, **options),
-            self.n_velocities, share_posterior=self.share_posterior, prune=self.prune,
-            retire=self.retire)
+        alpha = residual * self.noise_scale
+        subspace = None if self.subspace is None else WeightSubspace.of(
+            model.observed_prior, alpha, model.basis, self.subspace)
+        options.update(initial_velocity=(v_means, v_stds), velocity_cross=cross)
+        if subspace is None:
+            def make() -> JointEKF:
+                return JointEKF(prior, model.basis, alpha, **options)
+        else:
+            component = np.repeat(np.arange(model.observed_prior.means.shape[0]),
+                                  self.n_velocities)
+
+            def make() -> JointEKF:
+                return SubspaceEKF(prior, subspace, component, model.basis, alpha, **options)
+        return JointPhaseTracker(model, make, self.n_velocities,
+                                 share_posterior=self.share_posterior, prune=self.prune,
+                                 retire=self.retire)
 
     def params(self) -> dict[str, Any]:
         """The constructor parameters (JSON-serialisable)."""
         return {**super().params(), "n_velocities": self.n_velocities, "prune": self.prune,
-                "retire": self.retire}
+                "retire": self.retire, "subspace": self.subspace}
 
 
 class EnsembleBIP(_JointEstimator):
