@@ -66,6 +66,7 @@ import numpy as np
 from mixip.gaussian import LOG_2PI, BlockPosterior, downdate, logsumexp
 from mixip.interfaces import PhaseEstimate, as_fitted
 from mixip.noise import whiten
+from mixip.plugins.weight_subspace import WeightSubspace
 from mixip.validation import (
     check_given_phases,
     check_int,
@@ -330,6 +331,10 @@ class VelocityGridTracker:
         ``per_component`` phase goes on at its velocity. Its log weight becomes ``-inf``
         (its responsibility was already an exact 0 below 745 nats); it does not come
         back, and the best component is never retired. ``None`` retires none.
+    subspace : WeightSubspace or None
+        Filter in these coordinates ``[z, 1]`` of each component's weights
+        (:mod:`mixip.plugins.weight_subspace`; the reading's row is then ``(I_P kron
+        phi^T) A_k``, ``A_k = [U_k, mu_k]``); ``None``: over the weights.
 
     Attributes
     ----------
@@ -343,7 +348,8 @@ class VelocityGridTracker:
         The mixture component of each.
     means : ndarray, shape (H, M)
     covs : ndarray, shape (H, M, M)
-        Each filter's posterior over the observed weights.
+        Each filter's posterior over the observed weights (with a ``subspace``, over its
+        coordinates: ``(H, r + 1)`` and ``(H, r + 1, r + 1)``).
     n_readings : int
         Readings consumed since the last reset.
     n_refinements : int
@@ -353,9 +359,17 @@ class VelocityGridTracker:
     """
 
     def __init__(self, model: Any, start: GridPrior, prune: float | None, refine: bool,
-                 share_posterior: bool, retire: float | None = None) -> None:
+                 share_posterior: bool, retire: float | None = None,
+                 subspace: WeightSubspace | None = None) -> None:
         self.model = model
         self.prior = start
+        self.subspace = subspace
+        if subspace is not None:
+            p, r1 = model.n_observed_dofs, subspace.rank + 1
+            n = subspace.offsets.shape[1] // p
+            # A_k as (N, P (r + 1)): the basis rows times it give (I_P kron phi^T) A_k
+            self._affine = np.ascontiguousarray(subspace.affine.reshape(
+                -1, p, n, r1).transpose(0, 2, 1, 3).reshape(-1, n, p * r1))
         self._prune = prune
         self._retire = retire
         self._refine = refine
@@ -372,9 +386,10 @@ class VelocityGridTracker:
         parts = [s.hypotheses(c, s.velocities) for c in range(self._k)]
         self.velocities = np.tile(s.velocities, self._k)
         self.log_weights = np.concatenate([lw for lw, _ in parts])
-        self.means = np.concatenate([mu for _, mu in parts])
-        self.covs = np.repeat(s.covs, g, axis=0)
         self.component = np.repeat(np.arange(self._k), g)
+        self.means, self.covs = self._coordinates(
+            np.concatenate([mu for _, mu in parts]), np.repeat(s.covs, g, axis=0),
+            self.component)
         self._spacings = np.full(self._k, _spacing(s.velocities))
         self._previous: tuple[np.ndarray, np.ndarray] | None = None
         self._rows: list[np.ndarray] = []
@@ -431,15 +446,47 @@ class VelocityGridTracker:
                     self._refine_component(c)
         return self._estimate()
 
+    def _coordinates(self, means: np.ndarray, covs: np.ndarray, component: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """Filter states of weight Gaussians ``(H, M)``, ``(H, M, M)``.
+
+        In the subspace's coordinates when there is one (:meth:`WeightSubspace.project`),
+        else the Gaussians themselves.
+        """
+        if self.subspace is None:
+            return means, covs
+        z, s, _ = self.subspace.project(means, covs, component)
+        return z, s
+
+    def _row_maps(self, phi: np.ndarray) -> np.ndarray:
+        """``(I_P kron phi_h^T) A_k`` of every hypothesis, ``(H, P, r + 1)`` (a subspace)."""
+        h, p = phi.shape[0], self._p
+        d = self._affine.shape[2] // p
+        bounds = np.searchsorted(self.component, np.arange(self._k + 1))
+        live = [(k, int(bounds[k]), int(bounds[k + 1])) for k in range(self._k)
+                if bounds[k] < bounds[k + 1]]
+        if len(live) == 1:                                  # one task's rows (the usual)
+            return (phi @ self._affine[live[0][0]]).reshape(h, p, d)
+        rows = np.empty((h, p, d))
+        for k, a, b in live:
+            rows[a:b] = (phi[a:b] @ self._affine[k]).reshape(b - a, p, d)
+        return rows
+
     def _condition(self, phi: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Kalman update of every hypothesis in place; return the innovation log densities."""
         h, m = self.means.shape
         p = self._p
-        n = m // p
-        cross = (phi[:, None, None, :] @ self.covs.reshape(h, p, n, m))[:, :, 0, :]
-        innov = (cross.reshape(h, p, p, n) @ phi[:, None, :, None])[..., 0]   # H S H^T
+        if self.subspace is None:
+            n = m // p
+            cross = (phi[:, None, None, :] @ self.covs.reshape(h, p, n, m))[:, :, 0, :]
+            innov = (cross.reshape(h, p, p, n) @ phi[:, None, :, None])[..., 0]  # H S H^T
+            resid = z - (self.means.reshape(h, p, n) @ phi[:, :, None])[..., 0]
+        else:                                   # the row (I_P kron phi^T) A_k, (H, P, r + 1)
+            rows = self._row_maps(phi)
+            cross = rows @ self.covs
+            innov = cross @ rows.transpose(0, 2, 1)
+            resid = z - (rows @ self.means[:, :, None])[..., 0]
         innov[:, range(p), range(p)] += self._alpha
-        resid = z - (self.means.reshape(h, p, n) @ phi[:, :, None])[..., 0]
         try:
             chol = np.linalg.cholesky(innov)
         except np.linalg.LinAlgError:
@@ -499,7 +546,7 @@ class VelocityGridTracker:
         rows = np.asarray(self._rows)
         steps = np.arange(rows.shape[0], dtype=float)
         new_means = np.empty_like(means)
-        new_covs = np.empty((g, *self.covs.shape[1:]))
+        new_covs = np.empty((g, *self.prior.covs.shape[1:]))
         basis = self.model.basis
         for j, v in enumerate(velocities):
             phis = basis(np.minimum(steps * v, 1.0))
@@ -508,6 +555,7 @@ class VelocityGridTracker:
                                   self._p).condition_batch(w_phis, w_rows, self._alpha)
             new_means[j], new_covs[j] = post.means[0], post.covs[0]
             log_w[j] += post.log_weights[0] + log_jacobian
+        new_means, new_covs = self._coordinates(new_means, new_covs, np.full(g, c))
         last = basis(np.minimum((rows.shape[0] - 1) * velocities, 1.0))
         keep = self.component != c
         at = int(np.searchsorted(self.component[keep], c))        # components stay in order
@@ -541,9 +589,17 @@ class VelocityGridTracker:
                              self.weights_posterior() if self._share else None)
 
     def weights_posterior(self) -> BlockPosterior:
-        """The posterior over the observed weights: per component, its filters moment-matched."""
-        return merge_hypotheses(self.means, self.covs, self.log_weights, self.component,
-                                self._k, self._p, frozen=self._frozen)
+        """The posterior over the observed weights: per component, its filters moment-matched.
+
+        With a subspace the filters are merged in its coordinates and mapped to the weights
+        (:meth:`WeightSubspace.weights`; the covariances formed when first read).
+        """
+        if self.subspace is None:
+            return merge_hypotheses(self.means, self.covs, self.log_weights, self.component,
+                                    self._k, self._p, frozen=self._frozen)
+        return self.subspace.weights(merge_hypotheses(
+            self.means, self.covs, self.log_weights, self.component, self._k, 1,
+            deferred=True, frozen=self._frozen))
 
     def batch(self, observed_rows: np.ndarray, phases: np.ndarray | None) -> np.ndarray:
         """Phases of a whole prefix, shape ``(n_steps,)``, from a fresh grid.
@@ -600,6 +656,15 @@ class VelocityGrid:
         double precision, so no merged moment, command or band changes beyond rounding
         while it would have stayed that far below): its filters are dropped
         (:class:`VelocityGridTracker`). ``None`` keeps every component.
+    subspace : float or None
+        Filter each component's weights in the span of its prior that readings can move,
+        as ``bip`` does (:mod:`mixip.plugins.weight_subspace`): eigen-directions whose
+        variance times the largest squared (whitened) reading row is at most ``subspace``
+        times ``alpha`` stay at their prior (in ``(0, 1e-3]``; default ``1e-6``, so every
+        innovation, gain and likelihood changes by a relative ``1e-6`` at most). It applies
+        when at least half of the directions go: with the demonstrations' own covariance
+        (``covariance_floor=0``, the default), whenever there are fewer demonstrations
+        than half the observed weights. ``None``: over every weight.
     share_posterior : bool
         Hand the session the grid's posterior over the observed weights (default True);
         False: the session conditions at the reported phase.
@@ -633,7 +698,8 @@ class VelocityGrid:
                  expected_length: float | None = None, velocity_spread: float = 0.3,
                  refine: bool = True, prune: float | None = 40.0,
                  share_posterior: bool = True, covariance_floor: float | None = 0.0,
-                 retire: float | None = 1000.0, subtract_fit_noise: bool = False) -> None:
+                 retire: float | None = 1000.0, subtract_fit_noise: bool = False,
+                 subspace: float | None = 1e-6) -> None:
         self.n_velocities = check_int(n_velocities, "n_velocities", minimum=1)
         self.min_speed = check_range(min_speed, "min_speed", 0.0, 1.0, open_low=True)
         self.max_speed = check_range(max_speed, "max_speed", 1.0)
@@ -654,6 +720,8 @@ class VelocityGrid:
         self.covariance_floor = None if covariance_floor is None else check_positive_float(
             covariance_floor, "covariance_floor", allow_zero=True)
         self.subtract_fit_noise = subtract_fit_noise
+        self.subspace = None if subspace is None else check_range(subspace, "subspace", 0.0,
+                                                                  1e-3, open_low=True)
 
     def start(self, model: Any) -> VelocityGridTracker:
         """Return a fresh tracker for a :class:`~mixip.interfaces.FittedModel` (or a model)."""
@@ -678,8 +746,13 @@ class VelocityGrid:
                                          self.expected_length or DEFAULT_EXPECTED_LENGTH,
                                          self.velocity_spread)
             start = GridPrior(prior, fixed, self.n_velocities)
+        # the hypotheses' Gaussians given the velocity lie in each component's span too
+        rho = float(model.noise_correlation)
+        subspace = None if self.subspace is None else WeightSubspace.of(
+            prior, float(model.observation_noise), model.basis, self.subspace,
+            row_gain=(1.0 + rho) / (1.0 - rho))
         return VelocityGridTracker(model, start, self.prune, self.refine,
-                                   self.share_posterior, self.retire)
+                                   self.share_posterior, self.retire, subspace)
 
     def params(self) -> dict[str, Any]:
         """The constructor parameters (JSON-serialisable)."""
@@ -690,4 +763,4 @@ class VelocityGrid:
                 "velocity_spread": self.velocity_spread, "refine": self.refine,
                 "prune": self.prune, "share_posterior": self.share_posterior,
                 "covariance_floor": self.covariance_floor, "retire": self.retire,
-                "subtract_fit_noise": self.subtract_fit_noise}
+                "subtract_fit_noise": self.subtract_fit_noise, "subspace": self.subspace}

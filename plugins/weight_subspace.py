@@ -69,8 +69,8 @@ class WeightSubspace:
     n_dofs: int
 
     @classmethod
-    def of(cls, prior: BlockPosterior, alpha: float, basis: Any, tolerance: float
-           ) -> WeightSubspace | None:
+    def of(cls, prior: BlockPosterior, alpha: float, basis: Any, tolerance: float, *,
+           row_gain: float = 1.0) -> WeightSubspace | None:
         """The subspace of ``prior`` for a filter with observation noise variance ``alpha``.
 
         Parameters
@@ -83,7 +83,12 @@ class WeightSubspace:
             ``basis(phases)``, shape ``(n, N)``: the largest ``|phi(tau)|^2`` over 1001
             phases scales the threshold.
         tolerance : float
-            Eigen-directions with ``lambda max |phi|^2 <= tolerance alpha`` are left out.
+            Eigen-directions with ``lambda max |phi|^2 row_gain <= tolerance alpha`` are
+            left out.
+        row_gain : float
+            The largest squared norm of a reading's row relative to a basis row's (>= 1):
+            a whitened row of AR(1) noise (:mod:`mixip.noise`) reaches ``(1 + rho) / (1 -
+            rho)`` times it.
 
         Returns
         -------
@@ -93,7 +98,7 @@ class WeightSubspace:
         """
         rows = np.asarray(basis(_PHASES), dtype=float)
         reach = float(np.max(np.einsum("tn,tn->t", rows, rows)))
-        threshold = tolerance * alpha / max(reach, 1e-300)
+        threshold = tolerance * alpha / max(reach * row_gain, 1e-300)
         values, vectors = np.linalg.eigh(prior.covs)             # ascending, (K, M), (K, M, M)
         m = values.shape[1]
         r = int(np.max(np.sum(values > threshold, axis=1)))

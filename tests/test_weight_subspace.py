@@ -9,6 +9,7 @@ from mixip.gaussian import BlockPosterior
 from mixip.interfaces import as_fitted
 from mixip.plugins.bases import GaussianBasis
 from mixip.plugins.bayesian_ip import BayesianIP, JointEKF, SubspaceEKF
+from mixip.plugins.velocity_grid import VelocityGrid
 from mixip.plugins.weight_subspace import WeightSubspace
 
 OPTIONS = {"initial_phase": (0.0, 0.02), "process_noise": (1e-4, 5e-5),
@@ -149,3 +150,34 @@ def test_subspace_parameter_is_checked():
         BayesianIP(subspace=0)
     assert BayesianIP().params()["subspace"] == 1e-6
     assert BayesianIP(subspace=None).params()["subspace"] is None
+
+
+@pytest.mark.parametrize(("correlation", "mixture"), [(0.0, "gaussian"), (0.8, "gaussian"),
+                                                      (0.0, "gmm")])
+def test_velocity_grid_with_and_without_the_subspace(data, correlation, mixture):
+    """``velocity-grid`` in the subspace: the same estimates, refinements and retirements."""
+    params = {"n_components": 2} if mixture == "gmm" else {}
+    model = mixip.InteractionPrimitives(observed="leader", n_basis=10, mixture=mixture,
+                                        mixture_params=params, noise_correlation=correlation,
+                                        random_state=0).fit(data.demonstrations(range(16)))
+    small, full = VelocityGrid().start(model), VelocityGrid(subspace=None).start(model)
+    assert small.subspace is not None and full.subspace is None
+    assert small.means.shape[1] == small.subspace.rank + 1 < full.means.shape[1]
+    for row in data.trajectories[31][:, :6]:
+        a, b = small.update(row), full.update(row)
+        assert abs(a.phase - b.phase) < 1e-7 and abs(a.std - b.std) < 1e-7
+        scale = np.abs(b.posterior.means).max()
+        np.testing.assert_allclose(a.posterior.means, b.posterior.means, rtol=0,
+                                   atol=1e-6 * scale)
+    np.testing.assert_allclose(a.posterior.covs, b.posterior.covs, rtol=0,
+                               atol=1e-6 * np.abs(b.posterior.covs).max())
+    assert small.n_refinements == full.n_refinements >= 1
+    assert small.retired.keys() == full.retired.keys()
+    np.testing.assert_allclose(small.velocities, full.velocities, rtol=1e-9)
+
+
+def test_velocity_grid_subspace_parameter_is_checked():
+    with pytest.raises(ValueError, match=r"subspace must be a finite number in \(0.0, "
+                                         r"0.001\], got 0.01"):
+        VelocityGrid(subspace=0.01)
+    assert VelocityGrid().params()["subspace"] == 1e-6
