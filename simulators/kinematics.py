@@ -7,6 +7,7 @@ base frame, with a tool centre point (TCP) offset along the flange's z axis.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -372,6 +373,7 @@ class JointPath:
                              f"{times} for positions of shape {positions.shape}")
         object.__setattr__(self, "times", times)
         object.__setattr__(self, "positions", positions)
+        object.__setattr__(self, "_times", times.tolist())     # floats, for bisect
 
     @property
     def end(self) -> float:
@@ -379,13 +381,17 @@ class JointPath:
         return float(self.times[-1])
 
     def __call__(self, t: float) -> np.ndarray:
-        """Joint positions at time ``t``, shape ``(n_joints,)``."""
-        times = self.times
+        """Joint positions at time ``t``, shape ``(n_joints,)``.
+
+        The segment is found by bisection of the times as Python floats (the scenes call
+        this every physics step; ``np.searchsorted`` of a scalar costs several times more).
+        """
+        times, t = self._times, float(t)
         if t <= times[0]:
             return self.positions[0].copy()
         if t >= times[-1]:
             return self.positions[-1].copy()
-        i = int(np.searchsorted(times, t, side="right")) - 1
-        span = float(times[i + 1] - times[i])
-        s = minimum_jerk((float(t) - float(times[i])) / span) if span > 0 else 1.0
+        i = bisect.bisect_right(times, t) - 1
+        span = times[i + 1] - times[i]
+        s = minimum_jerk((t - times[i]) / span) if span > 0 else 1.0
         return self.positions[i] + s * (self.positions[i + 1] - self.positions[i])

@@ -309,7 +309,7 @@ class Relay(Scene):
 
     def _move_base(self, name: str) -> None:
         p, client = self._p, self.client
-        x, y, yaw = (float(v) for v in self._bases[name])
+        x, y, yaw = self._bases[name].tolist()
         quaternion = [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]
         p.resetBasePositionAndOrientation(self.arms[name].body, [x, y, MOUNT], quaternion,
                                           physicsClientId=client)

@@ -159,6 +159,7 @@ class Scene(gymnasium.Env):
         mode = pybullet.GUI if render_mode == "human" else pybullet.DIRECT
         self.client = pybullet.connect(mode)
         self.arms: dict[str, Arm] = {}
+        self._motors: dict[str, tuple[list, list, list]] = {}   # joints, forces, gains
         self.outcome = Outcome()
         self._steps = 0
         self._time = 0.0
@@ -297,19 +298,22 @@ class Scene(gymnasium.Env):
         arm = Arm(name, body, indices, tool, np.array([effort[n] for n in JOINT_NAMES]),
                   np.array(q, dtype=float), np.array(model.lower), np.array(model.upper))
         self.arms[name] = arm
+        self._motors[name] = (list(indices), arm.effort.tolist(),
+                              [self.position_gain] * len(indices))
         self._apply_targets(arm)
         return arm
 
     def _apply_targets(self, arm: Arm) -> None:
+        joints, forces, gains = self._motors[arm.name]
         self._p.setJointMotorControlArray(
-            arm.body, list(arm.joints), self._p.POSITION_CONTROL,
-            targetPositions=arm.target.tolist(), forces=arm.effort.tolist(),
-            positionGains=[self.position_gain] * len(arm.joints), physicsClientId=self.client)
+            arm.body, joints, self._p.POSITION_CONTROL, targetPositions=arm.target.tolist(),
+            forces=forces, positionGains=gains, physicsClientId=self.client)
 
     def set_target(self, name: str, q: np.ndarray) -> None:
         """Set the joint-position targets of the agent ``name`` (shape ``(6,)``)."""
         arm = self.arms[name]
-        arm.target = np.clip(np.asarray(q, dtype=float), arm.lower, arm.upper)
+        # np.clip's own overhead is twice that of the two ufuncs it comes to
+        arm.target = np.minimum(np.maximum(np.asarray(q, dtype=float), arm.lower), arm.upper)
         self._apply_targets(arm)
 
     def joints(self, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -440,7 +444,7 @@ class Scene(gymnasium.Env):
         p.setPhysicsEngineParameter(fixedTimeStep=self.time_step, deterministicOverlappingPairs=1,
                                     physicsClientId=client)
         p.setGravity(0.0, 0.0, -9.81, physicsClientId=client)
-        self.arms = {}
+        self.arms, self._motors = {}, {}
         self.outcome = Outcome()
         self._waited, self._waits = 0.0, []
         self._steps, self._time = 0, 0.0
@@ -697,23 +701,25 @@ def _matrix_quaternion(rotation: np.ndarray) -> list[float]:
     sign, at a hundred times the cost of this loop-free form, which the scenes call every
     physics step).
     """
-    r = rotation
-    trace = r[0, 0] + r[1, 1] + r[2, 2]
-    if trace > max(r[0, 0], r[1, 1], r[2, 2]):
+    # in Python floats (the same IEEE arithmetic as numpy's scalars, at a tenth the cost)
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(rotation,
+                                                                   dtype=float).tolist()
+    trace = r00 + r11 + r22
+    if trace > max(r00, r11, r22):
         w = 0.5 * math.sqrt(1.0 + trace)
         f = 0.25 / w
-        q = ((r[2, 1] - r[1, 2]) * f, (r[0, 2] - r[2, 0]) * f, (r[1, 0] - r[0, 1]) * f, w)
-    elif r[0, 0] >= r[1, 1] and r[0, 0] >= r[2, 2]:
-        x = 0.5 * math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+        q = ((r21 - r12) * f, (r02 - r20) * f, (r10 - r01) * f, w)
+    elif r00 >= r11 and r00 >= r22:
+        x = 0.5 * math.sqrt(1.0 + r00 - r11 - r22)
         f = 0.25 / x
-        q = (x, (r[0, 1] + r[1, 0]) * f, (r[0, 2] + r[2, 0]) * f, (r[2, 1] - r[1, 2]) * f)
-    elif r[1, 1] >= r[2, 2]:
-        y = 0.5 * math.sqrt(1.0 - r[0, 0] + r[1, 1] - r[2, 2])
+        q = (x, (r01 + r10) * f, (r02 + r20) * f, (r21 - r12) * f)
+    elif r11 >= r22:
+        y = 0.5 * math.sqrt(1.0 - r00 + r11 - r22)
         f = 0.25 / y
-        q = ((r[0, 1] + r[1, 0]) * f, y, (r[1, 2] + r[2, 1]) * f, (r[0, 2] - r[2, 0]) * f)
+        q = ((r01 + r10) * f, y, (r12 + r21) * f, (r02 - r20) * f)
     else:
-        z = 0.5 * math.sqrt(1.0 - r[0, 0] - r[1, 1] + r[2, 2])
+        z = 0.5 * math.sqrt(1.0 - r00 - r11 + r22)
         f = 0.25 / z
-        q = ((r[0, 2] + r[2, 0]) * f, (r[1, 2] + r[2, 1]) * f, z, (r[1, 0] - r[0, 1]) * f)
+        q = ((r02 + r20) * f, (r12 + r21) * f, z, (r10 - r01) * f)
     norm = math.sqrt(sum(v * v for v in q))
     return [float(v) / norm for v in q]
