@@ -354,8 +354,12 @@ class Handover(Scene):
                 slot = tool[f"{name}_slot"]
                 world.append(self._box((0.2, 0.2, RACK_TOP / 2), [slot[0], slot[1],
                                                                   RACK_TOP / 2], wood))
+            # only the episode's tool is ever touched (the arms collide with nothing, and
+            # the tools are far apart): the others stay static on their racks, with no
+            # dynamics or contacts to solve at every physics step
+            mass = TOOL_MASS if k == self.episode["task"] else 0.0
             self._tools.append(self._box(TOOL_HALF_EXTENTS, tool["giver_slot"], TOOL_COLOURS[k],
-                                         TOOL_MASS, tool["giver_slot_rotation"]))
+                                         mass, tool["giver_slot_rotation"]))
         # the tools collide with the world (floor, stands, racks) only; the arms, position
         # controlled, with nothing
         for body in world:
