@@ -49,7 +49,8 @@ the session's predictions, linear in the weights, have the exact posterior mean)
 ``E[min(t v, 1) | all readings]``: the phases every past reading had under the final
 posterior, not the filtered ones.
 
-Cost per reading ``O(K G P N M)`` (``M = P N``). Hypotheses whose posterior falls more
+Cost per reading ``O(K G P N M)`` (``M = P N``), or ``O(K G P D^2)`` with ``D = r + 1``
+in a subspace of ``r`` directions (``subspace``). Hypotheses whose posterior falls more
 than ``prune`` nats below the best are no longer updated (a component keeps at least its
 best one), and a component whose best falls more than ``retire`` nats below is retired
 (its filters dropped, as in :class:`~mixip.plugins.bayesian_ip.JointPhaseTracker`).
@@ -90,7 +91,7 @@ from .bayesian_ip import (
 )
 
 __all__ = ["VelocityGrid", "VelocityGridTracker", "GridPrior", "LIVE_NATS",
-           "FINEST_SPACING", "demonstrated_prior", "fit_noise_covariance"]
+           "FINEST_SPACING", "demonstrated_prior", "fit_noise_covariance", "whitened_row_gain"]
 
 #: Silverman's rule of thumb, ``h = 1.06 sigma n^(-1/5)``
 _SILVERMAN = 1.06
@@ -167,6 +168,30 @@ def demonstrated_prior(model: Any, floor: float, *, subtract_fit_noise: bool = F
                                                                       1e-300)
         covs[c] = cov
     return BlockPosterior(prior.means, covs, prior.log_weights, prior.n_dofs)
+
+
+def whitened_row_gain(basis: Any, rho: float, max_step: float) -> float:
+    """How far a whitened reading's row can exceed a basis row in squared norm (>= 1).
+
+    With AR(1) noise a reading's row is ``(phi(tau_t) - rho phi(tau_t - d)) / sqrt(1 -
+    rho^2)`` (:func:`mixip.noise.whiten`) with the phase step ``0 <= d <= max_step`` (the
+    grid's fastest velocity; the first row is ``phi`` itself). The worst case ``(1 + rho) /
+    (1 - rho)`` needs rows of opposite signs; consecutive rows of a smooth basis are
+    close, so this takes twice the largest ratio over 401 phases and 16 steps instead
+    (:meth:`WeightSubspace.of <mixip.plugins.weight_subspace.WeightSubspace.of>`'s
+    ``row_gain``). 1 for ``rho = 0``.
+    """
+    if rho <= 0.0:
+        return 1.0
+    tau = np.linspace(0.0, 1.0, 401)
+    rows = np.asarray(basis(tau), dtype=float)
+    reach = float(np.max(np.einsum("tn,tn->t", rows, rows)))
+    worst = 0.0
+    for step in np.linspace(0.0, max_step, 17)[1:]:
+        white = (rows - rho * np.asarray(basis(np.maximum(tau - step, 0.0)))) \
+            / math.sqrt(1.0 - rho * rho)
+        worst = max(worst, float(np.max(np.einsum("tn,tn->t", white, white))))
+    return max(1.0, 2.0 * worst / max(reach, 1e-300))
 
 
 def fit_noise_covariance(basis: Any, lengths: np.ndarray, masses: np.ndarray,
@@ -597,9 +622,10 @@ class VelocityGridTracker:
         if self.subspace is None:
             return merge_hypotheses(self.means, self.covs, self.log_weights, self.component,
                                     self._k, self._p, frozen=self._frozen)
+        # merged now, not deferred: the next reading updates the filters' arrays in place
         return self.subspace.weights(merge_hypotheses(
             self.means, self.covs, self.log_weights, self.component, self._k, 1,
-            deferred=True, frozen=self._frozen))
+            frozen=self._frozen))
 
     def batch(self, observed_rows: np.ndarray, phases: np.ndarray | None) -> np.ndarray:
         """Phases of a whole prefix, shape ``(n_steps,)``, from a fresh grid.
@@ -623,7 +649,8 @@ class VelocityGridTracker:
 class VelocityGrid:
     """Exact posterior over a static phase velocity and the weights (a grid of Kalman filters).
 
-    See the module docstring for the model. Cost per reading ``O(K G P N M)``.
+    See the module docstring for the model. Cost per reading ``O(K G P N M)``, or
+    ``O(K G P D^2)`` with ``D = r + 1`` in a subspace of ``r`` directions (``subspace``).
 
     Parameters
     ----------
@@ -659,9 +686,10 @@ class VelocityGrid:
     subspace : float or None
         Filter each component's weights in the span of its prior that readings can move,
         as ``bip`` does (:mod:`mixip.plugins.weight_subspace`): eigen-directions whose
-        variance times the largest squared (whitened) reading row is at most ``subspace``
-        times ``alpha`` stay at their prior (in ``(0, 1e-3]``; default ``1e-6``, so every
-        innovation, gain and likelihood changes by a relative ``1e-6`` at most). It applies
+        variance times the largest squared (whitened, :func:`whitened_row_gain`) reading
+        row is at most ``subspace`` times ``alpha`` stay at their prior (in ``(0, 1e-3]``;
+        default ``1e-6``, so every innovation, gain and likelihood changes by a relative
+        ``1e-6`` at most). It applies
         when at least half of the directions go: with the demonstrations' own covariance
         (``covariance_floor=0``, the default), whenever there are fewer demonstrations
         than half the observed weights. ``None``: over every weight.
@@ -747,10 +775,10 @@ class VelocityGrid:
                                          self.velocity_spread)
             start = GridPrior(prior, fixed, self.n_velocities)
         # the hypotheses' Gaussians given the velocity lie in each component's span too
-        rho = float(model.noise_correlation)
         subspace = None if self.subspace is None else WeightSubspace.of(
             prior, float(model.observation_noise), model.basis, self.subspace,
-            row_gain=(1.0 + rho) / (1.0 - rho))
+            row_gain=whitened_row_gain(model.basis, float(model.noise_correlation),
+                                       start.high))
         return VelocityGridTracker(model, start, self.prune, self.refine,
                                    self.share_posterior, self.retire, subspace)
 

@@ -12,19 +12,24 @@ A :class:`WeightSubspace` writes the weights of component ``k`` as
 
 ``w = mu_k + U_k z + e``,  ``z = U_k^T (w - mu_k)``,
 
-with ``U_k`` (``M x r``, orthonormal columns) the eigenvectors of ``Sigma_k`` whose
-eigenvalues ``lambda`` exceed ``tolerance * alpha / max_tau |phi(tau)|^2`` (``alpha`` the
-filter's observation noise variance), and ``e`` the rest, kept at its prior
+with ``U_k`` (``M x r``, orthonormal columns) the eigenvectors of the ``r`` largest
+eigenvalues of ``Sigma_k``, ``r`` the most eigenvalues ``lambda`` any component has above
+``tolerance * alpha / max_tau |phi(tau)|^2`` (``alpha`` the filter's observation noise
+variance), and ``e`` the rest, kept at its prior
 ``R_k = Sigma_k - U_k U_k^T Sigma_k U_k U_k^T`` (the left-out eigenvalues' part). A filter then
 runs over ``[z, 1]`` (``r + 1`` states instead of ``M``; the constant, of variance 0,
 makes the weights a linear function of the state). Each entry of a reading's innovation covariance
 ``J Sigma J^T + alpha I`` receives from ``e`` the term ``phi^T R_k,dd' phi``, at most
 ``lambda_max(R_k) |phi|^2 <= tolerance * alpha`` in magnitude before any reading and less
 after (a posterior variance only shrinks), so leaving ``e`` out of the filter changes every
-innovation, gain and likelihood by a relative ``tolerance`` at most; the default ``1e-6``
-is far below any measurable difference (the scenes' priors at floor 0 drop directions at
-``1e-9 alpha`` and below). The posterior over the weights is mapped back exactly:
-``mu_k + U_k z_bar`` and ``U_k Sigma_z U_k^T + R_k``.
+innovation covariance, gain and likelihood by a relative ``tolerance`` at most; the default
+``1e-6`` is far below any measurable difference (the scenes' priors at floor 0 drop
+directions at ``1e-9 alpha`` and below). The filters' initial means are projected too:
+exactly when they lie in ``mu_k + span(U_k)``, as the demonstrations' deviations and the
+velocity's covariances with them do at floor 0; a part outside the kept directions, of
+size at most ``sqrt(lambda)`` per unit of a correlated quantity, is dropped. The
+posterior over the weights is mapped back exactly: ``mu_k + U_k z_bar`` and ``U_k Sigma_z
+U_k^T + R_k``.
 
 A covariance floor above 0 adds a full-rank diagonal; its eigenvalues are not negligible
 and :meth:`WeightSubspace.of` returns ``None`` (the filter stays over every weight) unless
@@ -56,9 +61,11 @@ class WeightSubspace:
     offsets : ndarray, shape (K, M)
         ``mu_k``, the origin of each component's coordinates.
     bases : ndarray, shape (K, M, r)
-        ``U_k``, orthonormal columns: the eigenvectors of the ``r`` largest eigenvalues.
+        ``U_k``, orthonormal columns: the eigenvectors of the ``r`` largest eigenvalues
+        (the same ``r`` for every component: the most any has above the threshold).
     rest : ndarray, shape (K, M, M)
-        ``R_k``, the prior covariance of the directions left out (positive semi-definite).
+        ``R_k``, the prior covariance of the directions left out (positive semi-definite
+        to rounding).
     n_dofs : int
         ``P``; the weights are DOF-major, ``M = P N``.
     """

@@ -7,9 +7,10 @@ import mixip
 from mixip.datasets import synthetic_handover
 from mixip.gaussian import BlockPosterior
 from mixip.interfaces import as_fitted
+from mixip.noise import whiten
 from mixip.plugins.bases import GaussianBasis
 from mixip.plugins.bayesian_ip import BayesianIP, JointEKF, SubspaceEKF
-from mixip.plugins.velocity_grid import VelocityGrid
+from mixip.plugins.velocity_grid import VelocityGrid, whitened_row_gain
 from mixip.plugins.weight_subspace import WeightSubspace
 
 OPTIONS = {"initial_phase": (0.0, 0.02), "process_noise": (1e-4, 5e-5),
@@ -181,3 +182,36 @@ def test_velocity_grid_subspace_parameter_is_checked():
                                          r"0.001\], got 0.01"):
         VelocityGrid(subspace=0.01)
     assert VelocityGrid().params()["subspace"] == 1e-6
+
+
+@pytest.mark.parametrize("rho", [0.5, 0.8, 0.95])
+def test_whitened_row_gain_bounds_the_whitened_rows(rho):
+    """No whitened row of a movement at a velocity up to ``max_step`` exceeds the bound."""
+    basis = GaussianBasis(12)
+    reach = float(np.max(np.sum(basis(np.linspace(0, 1, 1001)) ** 2, axis=1)))
+    gain = whitened_row_gain(basis, rho, 0.05)
+    assert 1.0 <= gain <= (1 + rho) / (1 - rho)
+    for v in (0.003, 0.011, 0.05):
+        phis = basis(np.minimum(np.arange(int(1.3 / v)) * v, 1.0))
+        white, _, _ = whiten(phis, np.zeros((phis.shape[0], 1)), rho)
+        assert np.max(np.sum(white ** 2, axis=1)) <= gain * reach
+    assert whitened_row_gain(basis, 0.0, 0.05) == 1.0
+
+
+@pytest.mark.parametrize("name", ["velocity-grid", "bip"])
+def test_a_posterior_read_later_is_the_one_of_its_reading(data, name):
+    """The deferred covariances of an estimate do not follow the filters' later readings."""
+    model = mixip.InteractionPrimitives(observed="leader", n_basis=10, phase=name,
+                                        mixture_params={"covariance_floor": 0},
+                                        random_state=0).fit(data.demonstrations(range(16)))
+    rows = data.trajectories[31][:40, :6]
+    if name == "bip":
+        assert type(BayesianIP().start(model).filter) is SubspaceEKF
+    else:
+        assert VelocityGrid().start(model).subspace is not None
+    session, kept = model.session(), []
+    for row in rows:
+        kept.append(session.step(row))
+    fresh = model.session()
+    for row, result in zip(rows, kept, strict=True):
+        np.testing.assert_array_equal(result.command_cov, fresh.step(row).command_cov)
