@@ -52,7 +52,7 @@ __all__ = ["WeightSubspace"]
 _PHASES = np.linspace(0.0, 1.0, 1001)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)          # arrays: equal only to itself, hashable
 class WeightSubspace:
     """The directions of each component's weight prior that a filter updates.
 
