@@ -104,7 +104,7 @@ from mixip.gaussian import (
     logsumexp,
 )
 from mixip.interfaces import PhaseEstimate, as_fitted
-from mixip.plugins.weight_subspace import WeightSubspace
+from mixip.plugins.weight_subspace import WeightSubspace, component_ranges
 from mixip.validation import (
     as_generator,
     check_given_phases,
@@ -448,34 +448,20 @@ class SubspaceEKF(JointEKF):
         self.subspace = subspace
         self.n_dofs = prior.n_dofs
         self.n_basis = prior.means.shape[1] // prior.n_dofs
-        p, n, r1 = self.n_dofs, self.n_basis, subspace.rank + 1
-        # A_k as (N, P (r + 1)): the basis rows times it give (I_P kron phi^T) A_k at once
-        self._affine = np.ascontiguousarray(
-            subspace.affine.reshape(-1, p, n, r1).transpose(0, 2, 1, 3).reshape(-1, n, p * r1))
         self._set_component(np.asarray(component, dtype=int))
 
     def _set_component(self, component: np.ndarray) -> None:
         """The rows' components and each one's row range ``(k, first, end)``."""
         self.component = component
-        bounds = np.searchsorted(component, np.arange(self._affine.shape[0] + 1))
-        self._ranges = [(k, int(bounds[k]), int(bounds[k + 1]))
-                        for k in range(self._affine.shape[0]) if bounds[k] < bounds[k + 1]]
+        self._ranges = component_ranges(component, self.subspace.offsets.shape[0])
 
     def _linearised(self, means: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``h(s)`` ``(H, P)`` and the Jacobian ``J`` ``(H, P, D)`` at states ``(H, D)``."""
         h, d = means.shape
-        p = self.n_dofs
         phi, dphi = self._basis_and_derivative(means[:, 0])                  # (H, N)
-        rows = np.concatenate((phi, dphi))                                   # (2 H, N)
-        if len(self._ranges) == 1:                          # one task's rows (the usual)
-            both = (rows @ self._affine[self._ranges[0][0]]).reshape(2, h, p, d - 2)
-        else:
-            both = np.empty((2, h, p, d - 2))
-            for k, a, b in self._ranges:
-                both[:, a:b] = (rows[np.r_[a:b, h + a:h + b]] @ self._affine[k]).reshape(
-                    2, b - a, p, d - 2)
+        both = self.subspace.reading_rows(np.stack((phi, dphi)), self._ranges)  # (2, H, P, r+1)
         values = (both @ means[None, :, 2:, None])[..., 0]                   # (2, H, P)
-        jac = np.zeros((h, p, d))
+        jac = np.zeros((h, self.n_dofs, d))
         jac[:, :, 0] = values[1]                                             # dh/dtau
         jac[:, :, 2:] = both[0]
         return values[0], jac

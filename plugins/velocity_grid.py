@@ -67,7 +67,7 @@ import numpy as np
 from mixip.gaussian import LOG_2PI, BlockPosterior, downdate, logsumexp
 from mixip.interfaces import PhaseEstimate, as_fitted
 from mixip.noise import whiten
-from mixip.plugins.weight_subspace import WeightSubspace
+from mixip.plugins.weight_subspace import WeightSubspace, component_ranges
 from mixip.validation import (
     check_given_phases,
     check_int,
@@ -389,12 +389,6 @@ class VelocityGridTracker:
         self.model = model
         self.prior = start
         self.subspace = subspace
-        if subspace is not None:
-            p, r1 = model.n_observed_dofs, subspace.rank + 1
-            n = subspace.offsets.shape[1] // p
-            # A_k as (N, P (r + 1)): the basis rows times it give (I_P kron phi^T) A_k
-            self._affine = np.ascontiguousarray(subspace.affine.reshape(
-                -1, p, n, r1).transpose(0, 2, 1, 3).reshape(-1, n, p * r1))
         self._prune = prune
         self._retire = retire
         self._refine = refine
@@ -483,20 +477,6 @@ class VelocityGridTracker:
         z, s, _ = self.subspace.project(means, covs, component)
         return z, s
 
-    def _row_maps(self, phi: np.ndarray) -> np.ndarray:
-        """``(I_P kron phi_h^T) A_k`` of every hypothesis, ``(H, P, r + 1)`` (a subspace)."""
-        h, p = phi.shape[0], self._p
-        d = self._affine.shape[2] // p
-        bounds = np.searchsorted(self.component, np.arange(self._k + 1))
-        live = [(k, int(bounds[k]), int(bounds[k + 1])) for k in range(self._k)
-                if bounds[k] < bounds[k + 1]]
-        if len(live) == 1:                                  # one task's rows (the usual)
-            return (phi @ self._affine[live[0][0]]).reshape(h, p, d)
-        rows = np.empty((h, p, d))
-        for k, a, b in live:
-            rows[a:b] = (phi[a:b] @ self._affine[k]).reshape(b - a, p, d)
-        return rows
-
     def _condition(self, phi: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Kalman update of every hypothesis in place; return the innovation log densities."""
         h, m = self.means.shape
@@ -507,7 +487,7 @@ class VelocityGridTracker:
             innov = (cross.reshape(h, p, p, n) @ phi[:, None, :, None])[..., 0]  # H S H^T
             resid = z - (self.means.reshape(h, p, n) @ phi[:, :, None])[..., 0]
         else:                                   # the row (I_P kron phi^T) A_k, (H, P, r + 1)
-            rows = self._row_maps(phi)
+            rows = self.subspace.reading_rows(phi, component_ranges(self.component, self._k))
             cross = rows @ self.covs
             innov = cross @ rows.transpose(0, 2, 1)
             resid = z - (rows @ self.means[:, :, None])[..., 0]

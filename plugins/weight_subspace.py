@@ -46,7 +46,7 @@ import numpy as np
 
 from mixip.gaussian import BlockPosterior, DeferredPosterior
 
-__all__ = ["WeightSubspace"]
+__all__ = ["WeightSubspace", "component_ranges"]
 
 #: Phases at which the largest squared norm of a basis row is taken.
 _PHASES = np.linspace(0.0, 1.0, 1001)
@@ -168,6 +168,41 @@ class WeightSubspace:
         """``[U_k, mu_k]``, shape ``(K, M, r + 1)``: the weights of the coordinates ``[z, 1]``."""
         return np.concatenate([self.bases, self.offsets[:, :, None]], axis=2)
 
+    @cached_property
+    def _row_factors(self) -> np.ndarray:
+        """``A_k`` as ``(K, N, P (r + 1))``: basis rows times it give ``(I_P kron phi^T) A_k``."""
+        k, m, r1 = self.affine.shape
+        n = m // self.n_dofs
+        return np.ascontiguousarray(self.affine.reshape(k, self.n_dofs, n, r1)
+                                    .transpose(0, 2, 1, 3).reshape(k, n, self.n_dofs * r1))
+
+    def reading_rows(self, phi: np.ndarray, ranges: list[tuple[int, int, int]]) -> np.ndarray:
+        """The rows ``(I_P kron phi_h^T) A_k`` of readings in the coordinates ``[z, 1]``.
+
+        Parameters
+        ----------
+        phi : ndarray, shape (..., H, N)
+            Basis rows (or their derivatives, or whitened rows) of ``H`` hypotheses.
+        ranges : list of (int, int, int)
+            ``(k, first, end)``: hypotheses ``first .. end - 1`` are of component ``k``
+            (:func:`component_ranges`).
+
+        Returns
+        -------
+        ndarray, shape (..., H, P, r + 1)
+        """
+        n = phi.shape[-1]
+        shape = (*phi.shape[:-1], self.n_dofs, self.rank + 1)
+        # each product as one 2-D one: a stacked matmul would round differently
+        if len(ranges) == 1:                                # one task's rows (the usual)
+            return (phi.reshape(-1, n) @ self._row_factors[ranges[0][0]]).reshape(shape)
+        out = np.empty(shape)
+        for k, a, b in ranges:
+            part = phi[..., a:b, :]
+            out[..., a:b, :, :] = (part.reshape(-1, n) @ self._row_factors[k]).reshape(
+                *part.shape[:-1], *shape[-2:])
+        return out
+
     def weights(self, posterior: BlockPosterior) -> BlockPosterior:
         """The posterior over the weights of one over ``[z, 1]`` (one row per component).
 
@@ -183,3 +218,10 @@ class WeightSubspace:
             return 0.5 * (full + full.transpose(0, 2, 1))
 
         return DeferredPosterior(means, covs, posterior.log_weights, self.n_dofs)
+
+
+def component_ranges(component: np.ndarray, n_components: int) -> list[tuple[int, int, int]]:
+    """``(k, first, end)`` of each component with hypotheses in ``component`` (non-decreasing)."""
+    bounds = np.searchsorted(component, np.arange(n_components + 1))
+    return [(k, int(bounds[k]), int(bounds[k + 1])) for k in range(n_components)
+            if bounds[k] < bounds[k + 1]]
