@@ -87,6 +87,7 @@ weights.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -99,11 +100,14 @@ from mixip.gaussian import (
     LOG_2PI,
     BlockPosterior,
     DeferredPosterior,
-    component_log_densities,
     downdate,
-    logsumexp,
 )
 from mixip.interfaces import PhaseEstimate, as_fitted
+from mixip.plugins.demonstrated_prior import (
+    demo_masses,
+    demo_responsibilities,
+    demonstrated_prior,
+)
 from mixip.plugins.weight_subspace import WeightSubspace, component_ranges
 from mixip.validation import (
     as_generator,
@@ -754,58 +758,6 @@ def demonstrated_velocity_prior(model: Any, *, with_weights: bool = True
                          float(v.min()), float(v.max()))
 
 
-def demo_responsibilities(prior: BlockPosterior, weights: np.ndarray) -> np.ndarray:
-    """``r_ik`` of each demonstration's weights under the prior components, ``(n, K)`` (eq. 3.33).
-
-    Parameters
-    ----------
-    prior : BlockPosterior
-        ``K`` Gaussians over the observed weights.
-    weights : ndarray, shape (n, M)
-        The demonstrations' observed weights.
-    """
-    k = prior.means.shape[0]
-    if k == 1:
-        return np.ones((weights.shape[0], 1))
-    log_r = prior.log_weights + component_log_densities(weights, prior.means, prior.covs,
-                                                         "prior weight covariance")
-    return np.exp(log_r - logsumexp(log_r, axis=1)[:, None])
-
-
-def demo_masses(prior: BlockPosterior, weights: np.ndarray, need: str
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Responsibilities, masses and unbiased denominators of the demonstrations per component.
-
-    ``r_ik`` (:func:`demo_responsibilities`), ``n_k = sum_i r_ik`` and ``d_k = n_k - sum_i
-    r_ik^2 / n_k`` (``n - 1`` for one component), the denominator of weighted sample
-    (co)variances.
-
-    Parameters
-    ----------
-    prior : BlockPosterior
-    weights : ndarray, shape (n, M)
-    need : str
-        What the caller needs them for, ending the error message.
-
-    Returns
-    -------
-    resp : ndarray, shape (n, K)
-    n_k, d_k : ndarray, shape (K,)
-
-    Raises
-    ------
-    ValueError
-        If a component has less than two demonstrations' worth of responsibility.
-    """
-    resp = demo_responsibilities(prior, weights)
-    n_k = resp.sum(axis=0)
-    with np.errstate(invalid="ignore", divide="ignore"):                  # checked below
-        d_k = n_k - np.sum(resp ** 2, axis=0) / n_k
-    if not np.all(d_k > 0.0):                                             # also catches NaN
-        raise ValueError(f"every mixture component needs at least two demonstrations {need}")
-    return resp, n_k, d_k
-
-
 def velocity_hypotheses(prior: BlockPosterior, velocity: VelocityPrior, n_hypotheses: int
                         ) -> tuple[BlockPosterior, np.ndarray, np.ndarray, np.ndarray | None]:
     """Split every component's velocity Gaussian into a Gaussian sum (Alspach & Sorenson 1972).
@@ -1397,6 +1349,12 @@ class BayesianIP(_JointEstimator):
         phases within 1.3e-8 and 4.7e-10 of the full filter's and a step of 310-320 µs
         instead of 340-360 µs (``handover``, 30 bases) and 348 µs instead of 511 µs
         (``brigade``, 20 bases).
+    covariance_floor : float or None
+        The filters start from the demonstrations' own covariance of the observed weights
+        with this relative floor (>= 0; :func:`~mixip.plugins.demonstrated_prior.
+        demonstrated_prior`), as ``velocity-grid``'s do; ``None``: the model's, whose
+        floor the cross-validation chose for the mean at the true phase. The predictions
+        still go through the model's regression. MEASURED_FLOOR
     """
 
     def __init__(self, *, expected_length: float | None = None, velocity_spread: float = 0.3,
@@ -1405,7 +1363,8 @@ class BayesianIP(_JointEstimator):
                  initial_phase_std: float = 0.02, phase_noise: float = 0.01,
                  velocity_noise: float = 0.005, noise_scale: float = 16.0,
                  share_posterior: bool = True, prune: float | None = 40.0,
-                 retire: float | None = 1000.0, subspace: float | None = 1e-6) -> None:
+                 retire: float | None = 1000.0, subspace: float | None = 1e-6,
+                 covariance_floor: float | None = None) -> None:
         super().__init__(expected_length, velocity_spread, velocity_weights, min_speed,
                          max_speed, initial_phase_std, phase_noise, velocity_noise,
                          noise_scale, share_posterior)
@@ -1414,10 +1373,15 @@ class BayesianIP(_JointEstimator):
         self.retire = None if retire is None else check_positive_float(retire, "retire")
         self.subspace = None if subspace is None else check_range(subspace, "subspace", 0.0,
                                                                   1e-3, open_low=True)
+        self.covariance_floor = None if covariance_floor is None else check_positive_float(
+            covariance_floor, "covariance_floor", allow_zero=True)
 
     def start(self, model: Any) -> JointPhaseTracker:
         """Return a fresh tracker for a :class:`~mixip.interfaces.FittedModel` (or a model)."""
         model = as_fitted(model)
+        if self.covariance_floor is not None:
+            model = dataclasses.replace(model, observed_prior=demonstrated_prior(
+                model, self.covariance_floor))
         velocity = self.velocity_prior(model)
         prior, v_means, v_stds, cross = velocity_hypotheses(model.observed_prior, velocity,
                                                             self.n_velocities)
@@ -1444,7 +1408,8 @@ class BayesianIP(_JointEstimator):
     def params(self) -> dict[str, Any]:
         """The constructor parameters (JSON-serialisable)."""
         return {**super().params(), "n_velocities": self.n_velocities, "prune": self.prune,
-                "retire": self.retire, "subspace": self.subspace}
+                "retire": self.retire, "subspace": self.subspace,
+                "covariance_floor": self.covariance_floor}
 
 
 class EnsembleBIP(_JointEstimator):

@@ -67,6 +67,11 @@ import numpy as np
 from mixip.gaussian import LOG_2PI, BlockPosterior, downdate, logsumexp
 from mixip.interfaces import PhaseEstimate, as_fitted
 from mixip.noise import whiten
+from mixip.plugins.demonstrated_prior import (
+    demo_responsibilities,
+    demonstrated_prior,
+    fit_noise_covariance,
+)
 from mixip.plugins.weight_subspace import WeightSubspace, component_ranges
 from mixip.validation import (
     check_given_phases,
@@ -80,8 +85,6 @@ from mixip.validation import (
 from .bayesian_ip import (
     DEFAULT_EXPECTED_LENGTH,
     VelocityPrior,
-    demo_masses,
-    demo_responsibilities,
     demonstrated_velocity_prior,
     fixed_velocity_prior,
     hypotheses_to_keep,
@@ -108,68 +111,6 @@ def _spacing(velocities: np.ndarray) -> float:
     return float(velocities[-1] - velocities[0]) / (velocities.size - 1)
 
 
-def demonstrated_prior(model: Any, floor: float, *, subtract_fit_noise: bool = False
-                       ) -> BlockPosterior:
-    """The model's Gaussians over the observed weights with the demonstrations' own covariance.
-
-    Component ``k`` keeps its mean ``m_k`` and weight; its covariance becomes the
-    responsibility-weighted sample covariance of the demonstrations' observed weights,
-    ``S_k = sum_i r_ik (w_i - m_k)(w_i - m_k)^T / d_k`` (``r_ik`` under the model's prior,
-    :func:`~mixip.plugins.bayesian_ip.demo_masses`; ``d_k = n_k - sum_i r_ik^2 /
-    n_k``, ``n - 1`` for one component), plus ``floor * diag(S_k) + eps I`` with ``eps =
-    1e-10 * mean(diag(S_k))``: for one component exactly
-    :func:`mixip.regularisation.regularised_covariance` at ``floor``.
-
-    With ``subtract_fit_noise`` the covariance the weight fit's own noise adds is taken out
-    first (:func:`fit_noise_covariance`, weighted by ``r_ik``): ``S_k - F_k``, its
-    eigenvalues raised to at least ``1e-6`` times the largest, is the method-of-moments
-    covariance of the weights the demonstrations would have without their readings' noise,
-    which the filters add again as the observation noise of each reading.
-
-    Parameters
-    ----------
-    model : FittedModel
-    floor : float
-        Relative diagonal floor (>= 0).
-    subtract_fit_noise : bool
-        Take the weight fit's noise out of the sample covariance (needs the model's
-        ``lengths``).
-
-    Returns
-    -------
-    BlockPosterior
-        Dense covariances, ``(K, M, M)``.
-
-    Raises
-    ------
-    ValueError
-        If a component has less than two demonstrations' worth of responsibility.
-    """
-    prior = model.observed_prior
-    w = np.asarray(model.observed_weights, dtype=float)                  # (n, M)
-    resp, _, d_k = demo_masses(prior, w, "for the grid's covariance; give "
-                               "covariance_floor=None to use the model's")
-    if subtract_fit_noise and model.lengths is None:
-        raise ValueError("subtract_fit_noise needs the demonstrations' lengths, which this "
-                         "model (saved by an older version) does not have; fit it again or "
-                         "give subtract_fit_noise=False")
-    covs = np.empty_like(prior.covs)
-    for c in range(d_k.size):
-        dev = w - prior.means[c]
-        cov = (resp[:, c, None] * dev).T @ dev / d_k[c]
-        if subtract_fit_noise:
-            cov -= fit_noise_covariance(model.basis, model.lengths, resp[:, c],
-                                        model.observation_noise / model.noise_scale,
-                                        prior.n_dofs, ridge=model.ridge)
-            lam, vec = np.linalg.eigh(0.5 * (cov + cov.T))
-            cov = (vec * np.maximum(lam, 1e-6 * lam.max())) @ vec.T
-        diag = np.diag(cov).copy()
-        cov[np.diag_indices_from(cov)] += floor * diag + 1e-10 * max(float(diag.mean()),
-                                                                      1e-300)
-        covs[c] = cov
-    return BlockPosterior(prior.means, covs, prior.log_weights, prior.n_dofs)
-
-
 def whitened_row_gain(basis: Any, rho: float, max_step: float) -> float:
     """How far a whitened reading's row can exceed a basis row in squared norm (>= 1).
 
@@ -192,47 +133,6 @@ def whitened_row_gain(basis: Any, rho: float, max_step: float) -> float:
             / math.sqrt(1.0 - rho * rho)
         worst = max(worst, float(np.max(np.einsum("tn,tn->t", white, white))))
     return max(1.0, 2.0 * worst / max(reach, 1e-300))
-
-
-def fit_noise_covariance(basis: Any, lengths: np.ndarray, masses: np.ndarray,
-                         residual: float, n_dofs: int, *, ridge: float = 1e-6) -> np.ndarray:
-    """The covariance the readings' noise gives the fitted weights, averaged over demonstrations.
-
-    The ridge fit ``w = G^-1 Phi^T y`` (``G = Phi^T Phi + lambda I``,
-    :func:`mixip.fitting.fit_weights`) of readings with white noise of variance ``r`` has
-    the error covariance ``r G^-1 Phi^T Phi G^-1`` per DOF; this is its mean over the
-    demonstrations, weighted by ``masses``, for each of ``n_dofs`` DOFs (block diagonal).
-
-    Parameters
-    ----------
-    basis : Basis
-    lengths : ndarray of int, shape (n,)
-        Readings of each demonstration (its phases ``linspace(0, 1, T)``).
-    masses : ndarray, shape (n,)
-        Non-negative weight of each demonstration.
-    residual : float
-        ``r``, the fit's mean squared residual.
-    n_dofs : int
-    ridge : float
-        The fit's relative ridge: ``lambda = ridge trace(Phi^T Phi) / N``.
-
-    Returns
-    -------
-    ndarray, shape (n_dofs N, n_dofs N)
-    """
-    masses = np.asarray(masses, dtype=float)
-    lengths = np.asarray(lengths, dtype=int)
-    n_b = basis.n_basis
-    total = np.zeros((n_b, n_b))
-    for length in np.unique(lengths):                 # one solve per distinct length
-        mass = float(masses[lengths == length].sum())
-        if mass <= 0.0:
-            continue
-        phi = basis(np.linspace(0.0, 1.0, int(length)))
-        gram = phi.T @ phi
-        g_inv = np.linalg.inv(gram + ridge * np.trace(gram) / n_b * np.eye(n_b))
-        total += mass * (g_inv @ gram @ g_inv)
-    return np.kron(np.eye(n_dofs), residual * total / masses.sum())
 
 
 class GridPrior:
