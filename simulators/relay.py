@@ -62,6 +62,10 @@ GRASP_SPEED = 0.1
 (not on the way past the tool)."""
 _TURN_RATE = 2.0
 """Largest yaw rate of a base, rad/s."""
+_IDENTITY = (0.0, 0.0, 0.0, 1.0)
+_ZERO = (0.0, 0.0, 0.0)
+_TCP_SHIFT = (0.0, 0.0, TCP_OFFSET)
+_GRASP_POINTS = {end: (end * GRIP[0], 0.0, -GRIP[2]) for end in (-1.0, 1.0)}
 
 
 @functools.lru_cache(maxsize=2)
@@ -293,9 +297,11 @@ class Relay(Scene):
                                       physicsClientId=client)
         p.setCollisionFilterGroupMask(self.tool, -1, 0b10, 0b01, physicsClientId=client)
         self._tool_at = -1                            # no cached pose of the new tool
-        self._holds: dict[str, np.ndarray] = {}       # agent -> the tool in its TCP's frame
+        self._holds: dict[str, tuple] = {}      # agent -> the tool's pose in its TCP's frame
         self._approach = {a.name: math.inf for a in self.agents}
-        self._tcp_before = {a.name: np.full(3, np.inf) for a in self.agents}
+        self._tcp_before = {a.name: (math.inf,) * 3 for a in self.agents}
+        self._place = (*np.asarray(self.destination, dtype=float).tolist(),
+                       PLATFORM_TOP + TOOL_HALF_EXTENTS[2])
         self._released_at = math.nan
         self._passes = 0
         if self.start_held:
@@ -317,44 +323,54 @@ class Relay(Scene):
                                           quaternion, physicsClientId=client)
 
     # ------------------------------------------------------------------ the tool
+    # Poses as pybullet's (position, quaternion) tuples, composed by its multiplyTransforms:
+    # every physics step moves the held tool and reads its ends, and 4 x 4 numpy frames
+    # cost several times the arithmetic at this size.
+    def _tcp_pose(self, name: str) -> tuple[Any, Any]:
+        """The agent ``name``'s tool centre point: world position and quaternion."""
+        p, arm = self._p, self.arms[name]
+        state = p.getLinkState(arm.body, arm.tool, computeForwardKinematics=True,
+                               physicsClientId=self.client)
+        return p.multiplyTransforms(state[4], state[5], _TCP_SHIFT, _IDENTITY)
+
     def tcp_frame(self, name: str) -> np.ndarray:
         """World pose of the agent ``name``'s tool centre point, shape ``(4, 4)``."""
-        frame = self.tool_pose(name)
-        frame[:3, 3] += TCP_OFFSET * frame[:3, 2]
-        return frame
+        return self.frame(*self._tcp_pose(name))
 
-    def _tool_frame(self) -> np.ndarray:
-        """The tool's world pose ``(4, 4)``, read-only: read once per physics step.
+    def _tool_pose(self) -> tuple[Any, Any]:
+        """The tool's world position and quaternion: read once per physics step.
 
         Only the physics step and :meth:`_place_held` move the tool, and both clear the
-        cached frame (the step through its count, :meth:`_place_held` by resetting it).
+        cached pose (the step through its count, :meth:`_place_held` by resetting it).
         """
         if self._tool_at != self._steps:
-            position, quaternion = self._p.getBasePositionAndOrientation(
+            self._tool_cache = self._p.getBasePositionAndOrientation(
                 self.tool, physicsClientId=self.client)
-            frame = self.frame(position, quaternion)
-            frame.flags.writeable = False
-            self._tool_cache, self._tool_at = frame, self._steps
+            self._tool_at = self._steps
         return self._tool_cache
 
     def grasp_point(self, end: float) -> np.ndarray:
         """World position of the tool's grasp point at its ``-x`` (``end=-1``) or ``+x`` end."""
-        frame = self._tool_frame()
-        return frame[:3, :3] @ np.array([end * GRIP[0], 0.0, -GRIP[2]]) + frame[:3, 3]
+        return np.array(self._grasp_point(end))
+
+    def _grasp_point(self, end: float) -> tuple[float, float, float]:
+        position, quaternion = self._tool_pose()
+        return self._p.multiplyTransforms(position, quaternion, _GRASP_POINTS[end],
+                                          _IDENTITY)[0]
 
     def _free_end(self, taker: str) -> float:
         """The end a taker takes: the one nearer its base."""
-        ends = {e: np.linalg.norm(self.grasp_point(e)[:2] - self._bases[taker][:2])
-                for e in (-1.0, 1.0)}
+        x, y = self._bases[taker][:2].tolist()
+        ends = {e: math.hypot(point[0] - x, point[1] - y)
+                for e in (-1.0, 1.0) for point in (self._grasp_point(e),)}
         return min(ends, key=ends.get)
 
     def _attach(self, name: str, *, snap: bool = False) -> None:
-        tcp = self.tcp_frame(name)
         if snap:                                     # the tool placed in the gripper
-            relative = np.eye(4)
-            relative[:3, 3] = GRIP
+            relative = (tuple(GRIP), _IDENTITY)
         else:
-            relative = np.linalg.inv(tcp) @ self._tool_frame()
+            inverse = self._p.invertTransform(*self._tcp_pose(name))
+            relative = self._p.multiplyTransforms(*inverse, *self._tool_pose())
         self._holds[name] = relative
         self._place_held()
 
@@ -363,14 +379,12 @@ class Relay(Scene):
         if not self._holds:
             return
         name = next(reversed(self._holds))
-        frame = self.tcp_frame(name) @ self._holds[name]
         p, client = self._p, self.client
-        p.resetBasePositionAndOrientation(self.tool, frame[:3, 3].tolist(),
-                                          _matrix_quaternion(frame[:3, :3]),
+        position, quaternion = p.multiplyTransforms(*self._tcp_pose(name), *self._holds[name])
+        p.resetBasePositionAndOrientation(self.tool, position, quaternion,
                                           physicsClientId=client)
         self._tool_at = -1                            # moved: read its pose again
-        p.resetBaseVelocity(self.tool, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0],
-                            physicsClientId=client)
+        p.resetBaseVelocity(self.tool, _ZERO, _ZERO, physicsClientId=client)
 
     # ------------------------------------------------------------------ events
     def _before_step(self, t: float) -> None:
@@ -385,7 +399,7 @@ class Relay(Scene):
         self.set_target("agent0", episode["paths"][0](own + dt))
         if (not holds and self._passes == 0 and episode["source"] is not None
                 and own >= episode["grasps"][0]):
-            if np.linalg.norm(self.tcp_frame("agent0")[:3, 3] - self.grasp_point(1.0)) <= \
+            if math.dist(self._tcp_pose("agent0")[0], self._grasp_point(1.0)) <= \
                     self.grasp_tolerance:
                 self._attach("agent0")
             self._passes = -1 if "agent0" not in holds else 0     # missed: no retry
@@ -415,9 +429,9 @@ class Relay(Scene):
             if len(holds) == 1 and i + 1 < len(names):          # the next one comes in
                 taker = names[i + 1]
                 end = self._free_end(taker)
-                tcp = self.tcp_frame(taker)[:3, 3]
-                distance = float(np.linalg.norm(tcp - self.grasp_point(end)))
-                speed = float(np.linalg.norm(tcp - self._tcp_before[taker])) / self.time_step
+                tcp = self._tcp_pose(taker)[0]
+                distance = math.dist(tcp, self._grasp_point(end))
+                speed = math.dist(tcp, self._tcp_before[taker]) / self.time_step
                 self._tcp_before[taker] = tcp
                 if (distance <= self.grasp_tolerance and speed <= GRASP_SPEED
                         and distance > self._approach[taker] - 1e-5):
@@ -427,22 +441,21 @@ class Relay(Scene):
                 del holds[names[i - 1]]
                 self._passes += 1
             if len(holds) == 1 and holder == names[-1]:
-                centre = self._tool_frame()[:3, 3]
-                error = centre - [*self.destination, PLATFORM_TOP + TOOL_HALF_EXTENTS[2]]
-                if np.linalg.norm(error) <= self.place_tolerance:
+                centre = self._tool_pose()[0]
+                if math.dist(centre, self._place) <= self.place_tolerance:
                     holds.clear()
                     self._released_at = t
             if (holds and len(holds) == 1 and holder == "agent0" and self.n_agents > 1
                     and self._waited >= self.hold_s - 1e-9 and "agent1" not in holds):
                 holds.clear()                                   # waited enough: let go
-        position = self._tool_frame()[:3, 3]
+        position = self._tool_pose()[0]
         if not holds and position[2] < DROP_HEIGHT:
             self._finish(False, DROPPED)
         elif not holds and self._passes < 0:
             self._finish(False, "the tool was not picked up")
         elif not holds and t >= self._released_at + 0.5:
-            error = position - [*self.destination, PLATFORM_TOP + TOOL_HALF_EXTENTS[2]]
-            if np.linalg.norm(error[:2]) <= self.place_tolerance and abs(error[2]) < 0.02:
+            error = [a - b for a, b in zip(position, self._place, strict=True)]
+            if math.hypot(error[0], error[1]) <= self.place_tolerance and abs(error[2]) < 0.02:
                 self._finish(True, "the tool is on the destination", self._released_at)
             elif not math.isnan(self._released_at):
                 self._finish(False, "the tool is not on its place")
