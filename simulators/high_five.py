@@ -159,6 +159,9 @@ class HighFive(Scene):
             return self._person.copy(), np.zeros(6)
         return super().joints(name)
 
+    def _positions(self, name: str) -> list[float]:
+        return self._person.tolist() if name == self.observed else super()._positions(name)
+
     # ------------------------------------------------------------------ episode
     def _draw(self, rng: np.random.Generator) -> None:
         layout = self.layout

@@ -161,6 +161,9 @@ class Relay(Scene):
         q, qd = super().joints(name)
         return np.concatenate([self._bases[name], q]), np.concatenate([np.zeros(3), qd])
 
+    def _positions(self, name: str) -> list[float]:
+        return self._bases[name].tolist() + super()._positions(name)
+
     def set_target(self, name: str, q: np.ndarray) -> None:
         """Targets of the agent ``name``: the base's pose then the arm's joints (``(9,)``)."""
         q = np.asarray(q, dtype=float)

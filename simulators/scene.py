@@ -322,6 +322,12 @@ class Scene(gymnasium.Env):
         states = self._p.getJointStates(arm.body, list(arm.joints), physicsClientId=self.client)
         return (np.array([s[0] for s in states]), np.array([s[1] for s in states]))
 
+    def _positions(self, name: str) -> list[float]:
+        """The positions of :meth:`joints` as floats: the sampling path, without the rates."""
+        arm = self.arms[name]
+        states = self._p.getJointStates(arm.body, list(arm.joints), physicsClientId=self.client)
+        return [s[0] for s in states]
+
     def tool_pose(self, name: str) -> np.ndarray:
         """World pose of the agent ``name``'s ``tool0`` link, shape ``(4, 4)``.
 
@@ -395,14 +401,14 @@ class Scene(gymnasium.Env):
         return list(self._frames)
 
     def _sample(self, t: float) -> None:
-        parts = [self.joints(a.name)[0] for a in self.agents]
-        q = np.concatenate(parts)
+        parts = [self._positions(a.name) for a in self.agents]
+        q = np.array([v for part in parts for v in part])
         if self.sensor_noise > 0:
             q = q + self._noise.normal(0.0, self.sensor_noise, q.size)
         start, values = 0, []
         for agent, part in zip(self.agents, parts, strict=True):
-            values.append(self._dof_values(agent.name, q[start:start + part.size], keep=True))
-            start += part.size
+            values.append(self._dof_values(agent.name, q[start:start + len(part)], keep=True))
+            start += len(part)
         self._samples.append((t, np.concatenate(values)))
         self._next_sample += 1
 
