@@ -1351,10 +1351,18 @@ class BayesianIP(_JointEstimator):
         (``brigade``, 20 bases).
     covariance_floor : float or None
         The filters start from the demonstrations' own covariance of the observed weights
-        with this relative floor (>= 0; :func:`~mixip.plugins.demonstrated_prior.
-        demonstrated_prior`), as ``velocity-grid``'s do; ``None``: the model's, whose
-        floor the cross-validation chose for the mean at the true phase. The predictions
-        still go through the model's regression. MEASURED_FLOOR
+        with this relative floor (>= 0, default 0;
+        :func:`~mixip.plugins.demonstrated_prior.demonstrated_prior`), as
+        ``velocity-grid``'s do; ``None``: the model's, whose floor the cross-validation
+        chose for the mean at the true phase. The predictions still go through the model's
+        regression. On the benchmark family, the UR5 reaches and the strokes (100 held-out
+        demonstrations per member, ``benchmarks/peers.py``) the RMSE over the true-phase
+        oracle was 1.443 in geometric mean over the 36 points against 1.449 with the
+        model's (only the five members whose cross-validation chose a floor change:
+        amplitude 2.38 / 1.65 / 1.07 against 2.43 / 1.86 / 1.10 at 30 / 50 / 80 %
+        observed, 10 demonstrations 1.97 / 2.53 / 1.61 against 1.78 / 2.45 / 1.79), 65
+        runs losing the phase in both. At floor 0 the ``subspace`` applies to every model
+        with fewer demonstrations than half its observed weights.
     """
 
     def __init__(self, *, expected_length: float | None = None, velocity_spread: float = 0.3,
@@ -1364,7 +1372,7 @@ class BayesianIP(_JointEstimator):
                  velocity_noise: float = 0.005, noise_scale: float = 16.0,
                  share_posterior: bool = True, prune: float | None = 40.0,
                  retire: float | None = 1000.0, subspace: float | None = 1e-6,
-                 covariance_floor: float | None = None) -> None:
+                 covariance_floor: float | None = 0.0) -> None:
         super().__init__(expected_length, velocity_spread, velocity_weights, min_speed,
                          max_speed, initial_phase_std, phase_noise, velocity_noise,
                          noise_scale, share_posterior)

@@ -209,7 +209,8 @@ def test_a_basis_without_values_and_derivative_gives_the_same_filter(model, data
 def test_exact_phase_reduces_to_block_conditioning(model, data):
     """With no phase or velocity uncertainty the weights update as condition_reading."""
     exact = {"initial_phase_std": 0.0, "velocity_spread": 0.0, "phase_noise": 0.0,
-             "velocity_noise": 0.0, "noise_scale": 1.0, "n_velocities": 1}
+             "velocity_noise": 0.0, "noise_scale": 1.0, "n_velocities": 1,
+             "covariance_floor": None}                  # the model's prior
     tracker = _tracker(model, expected_length=101.0, **exact)
     rows = data.trajectories[41][:30, :6]
     posterior = model.observed_prior_
@@ -232,7 +233,8 @@ def test_given_phases_reduce_to_batch_conditioning(model, data):
     (With the velocity independent of the weights; with ``velocity_weights`` the velocity
     the phases imply also informs the weights.)
     """
-    tracker = _tracker(model, noise_scale=1.0, velocity_weights=False, n_velocities=1)
+    tracker = _tracker(model, noise_scale=1.0, velocity_weights=False, n_velocities=1,
+                       covariance_floor=None)
     rows = data.trajectories[42][:50, :6]
     phases = np.linspace(0.0, 1.0, len(data.trajectories[42]))[:50]
     out = tracker.batch(rows, phases)
@@ -625,7 +627,7 @@ def test_joint_initial_covariance_is_the_sample_covariance(model):
     """[[var v, c^T], [c, S]]: the demonstrations' moments, S the model's prior (floored)."""
     v = _velocities(model)
     w = model.weights_[:, model._obs_idx]
-    ekf = _tracker(model, n_velocities=1).filter
+    ekf = _tracker(model, n_velocities=1, covariance_floor=None).filter
     joint = np.cov(np.column_stack([v, w]), rowvar=False)
     assert ekf.means[0, 1] == pytest.approx(v.mean(), rel=1e-12)
     assert ekf.covs[0, 1, 1] == pytest.approx(v.var(ddof=1), rel=1e-12)
@@ -634,9 +636,34 @@ def test_joint_initial_covariance_is_the_sample_covariance(model):
     np.testing.assert_array_equal(ekf.covs[0, 2:, 1], ekf.covs[0, 1, 2:])
     np.testing.assert_array_equal(ekf.covs[0, 2:, 2:], model.observed_prior_.covs[0])
     assert np.linalg.eigvalsh(ekf.covs[0, 1:, 1:]).min() > 0.0
-    independent = _tracker(model, velocity_weights=False, n_velocities=1).filter
+    independent = _tracker(model, velocity_weights=False, n_velocities=1,
+                           covariance_floor=None).filter
     assert np.all(independent.covs[0, 1, 2:] == 0.0)
     assert independent.covs[0, 1, 1] == pytest.approx(v.var(ddof=1), rel=1e-12)
+
+
+@pytest.mark.parametrize("floor", [0.0, 0.02])
+def test_filters_start_from_the_demonstrations_covariance(model, floor):
+    """By default the weights block is the demonstrations' own sample covariance (floor 0).
+
+    The model's prior carries its floor (0.05 here); ``covariance_floor=f`` gives ``S +
+    f diag(S) + eps I`` instead, the velocity prior learned against it.
+    """
+    w = model.weights_[:, model._obs_idx]
+    sample = np.cov(w, rowvar=False)
+    params = {} if floor == 0.0 else {"covariance_floor": floor}
+    ekf = _tracker(model, n_velocities=1, subspace=None, **params).filter
+    expected = sample + np.diag(floor * np.diag(sample) + 1e-10 * np.diag(sample).mean())
+    np.testing.assert_allclose(ekf.covs[0, 2:, 2:], expected, rtol=1e-12,
+                               atol=1e-12 * np.abs(sample).max())
+    np.testing.assert_array_equal(ekf.means[0, 2:], model.observed_prior_.means[0])
+    assert not np.allclose(ekf.covs[0, 2:, 2:], model.observed_prior_.covs[0])
+    assert mixip.default_registries().phase.create("bip").params()["covariance_floor"] == 0.0
+
+
+def test_covariance_floor_is_checked():
+    with pytest.raises(ValueError, match="covariance_floor"):
+        mixip.default_registries().phase.create("bip", covariance_floor=-0.1)
 
 
 def test_learned_prior_per_task():
