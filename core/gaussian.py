@@ -581,13 +581,23 @@ class Regression:
             np.multiply(cov + cov.T, 0.5, out=covs[c])
         return means, covs
 
-    def predict_mean_at(self, phi: np.ndarray, posterior: BlockPosterior) -> np.ndarray:
-        """The means ``(K, Q)`` of :meth:`predict_at` alone (no covariance: ``O(K Q M N)``)."""
-        gain, offset, _ = self._point_form(phi.size)
-        means = np.empty(offset.shape[:2])
-        for c in range(gain.shape[0]):
-            means[c] = offset[c].dot(phi) + (phi @ gain[c]).dot(posterior.means[c])
-        return means
+    def controlled_means(self, posterior: BlockPosterior, n_basis: int) -> np.ndarray:
+        """The means of ``w_c`` by DOF, shape ``(K, Q, N)``: :meth:`predict_at`'s without ``phi``.
+
+        ``mu_c + A (m - mu_o)``, computed as ``(mu_c - A mu_o) + A m``, one matrix-vector
+        product per component (``O(K Mc M)``); the mean at a basis row ``phi`` is then this
+        times ``phi``, ``O(K Q N)``. A session computes it once per posterior, however many
+        phases it commands at (the step's and the control loop's extrapolated one).
+        """
+        k, mc, _ = self.gain.shape
+        offset = self.__dict__.get("_offset")
+        if offset is None:
+            offset = self.__dict__["_offset"] = (
+                self.mean_c - np.einsum("kcm,km->kc", self.gain, self.mean_o))
+        means = np.empty((k, mc))
+        for c in range(k):            # 2-D products with .dot: the per-call cost dominates
+            means[c] = offset[c] + self.gain[c].dot(posterior.means[c])
+        return means.reshape(k, mc // n_basis, n_basis)
 
     def _point_form(self, n_b: int) -> tuple:
         """``A``, ``mu_c - A mu_o`` and ``S`` arranged for :meth:`predict_at` by DOF.

@@ -548,6 +548,7 @@ class Session:
         """Forget every reading: back to the prior, not halted, no command."""
         self.tracker = self.model.backends_["phase"][1].start(self.model.fitted_)
         self.posterior = self.prior
+        self._means_cache: tuple[Any, np.ndarray] | None = None
         self.previous_reading: tuple[np.ndarray, np.ndarray] | None = None
         self.halted = False
         self.reason: str | None = None
@@ -692,8 +693,20 @@ class Session:
         """
         m = self.model
         phi = self.basis_row(phase) if basis_row is None else basis_row
-        means = m._regression.predict_mean_at(phi, self.posterior)
-        return m._combined_mean(self.posterior.responsibilities, means)
+        return m._combined_mean(self.posterior.responsibilities,
+                               self._controlled_means(phi.size) @ phi)
+
+    def _controlled_means(self, n_basis: int) -> np.ndarray:
+        """The controlled weights' means of :attr:`posterior`, ``(K, Q, N)``, once per posterior.
+
+        Posteriors are replaced, never modified, by the handlers, so the one this was
+        computed for (kept with it) is the current one exactly when it is the same object.
+        """
+        cached = self._means_cache
+        if cached is None or cached[0] is not self.posterior:
+            cached = self._means_cache = (self.posterior, self.model._regression.controlled_means(
+                self.posterior, n_basis))
+        return cached[1]
 
     def basis_row(self, phase: float) -> np.ndarray:
         """The model's basis at one phase, shape ``(N,)``.

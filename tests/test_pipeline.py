@@ -270,7 +270,10 @@ def test_command_mean_alone_equals_the_command(prediction):
     ph = np.linspace(0, 1, len(traj))
     session = model.session()
     for i in range(20):
-        session.step(traj[i, :3], phase=ph[i])
+        out = session.step(traj[i, :3], phase=ph[i])
+        # each step's own posterior: the means computed once per posterior are never stale
+        np.testing.assert_allclose(out.command, session.command_at(ph[i])[0], rtol=1e-12,
+                                   atol=1e-14)
     assert session.responsibilities.min() > 1e-6            # both components matter
     for phase in (0.0, ph[19], 0.5, 0.93, 1.0):
         mean, _ = session.command_at(phase)
