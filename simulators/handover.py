@@ -360,16 +360,19 @@ class Handover(Scene):
             mass = TOOL_MASS if k == self.episode["task"] else 0.0
             self._tools.append(self._box(TOOL_HALF_EXTENTS, tool["giver_slot"], TOOL_COLOURS[k],
                                          mass, tool["giver_slot_rotation"]))
-        # the tools collide with the world (floor, stands, racks) only; the arms, position
-        # controlled, with nothing
+        # the episode's tool collides with the world (floor, stands, racks) only; the
+        # world's static bodies not with one another (their contacts would be found at
+        # every step and change nothing), the static tools and the arms (position
+        # controlled) with nothing
         for body in world:
             for link in range(-1, p.getNumJoints(body, physicsClientId=client)):
-                p.setCollisionFilterGroupMask(body, link, 0b01, 0b11, physicsClientId=client)
+                p.setCollisionFilterGroupMask(body, link, 0b01, 0b10, physicsClientId=client)
         for arm in self.arms.values():
             for link in range(-1, p.getNumJoints(arm.body, physicsClientId=client)):
                 p.setCollisionFilterGroupMask(arm.body, link, 0, 0, physicsClientId=client)
-        for body in self._tools:
-            p.setCollisionFilterGroupMask(body, -1, 0b10, 0b01, physicsClientId=client)
+        for k, body in enumerate(self._tools):
+            group = 0b10 if k == self.episode["task"] else 0
+            p.setCollisionFilterGroupMask(body, -1, group, group >> 1, physicsClientId=client)
         self.tool = self._tools[self.episode["task"]]
         self._holds: dict[str, int] = {}
         self._closed = False

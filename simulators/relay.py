@@ -285,7 +285,8 @@ class Relay(Scene):
                 p.setCollisionFilterGroupMask(arm.body, link, 0, 0, physicsClientId=client)
             self._move_base(agent.name)
         for body in world:
-            p.setCollisionFilterGroupMask(body, -1, 0b01, 0b11, physicsClientId=client)
+            # the tool's group only: static bodies' contacts with one another change nothing
+            p.setCollisionFilterGroupMask(body, -1, 0b01, 0b10, physicsClientId=client)
         shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(TOOL_HALF_EXTENTS),
                                        physicsClientId=client)
         visual = p.createVisualShape(p.GEOM_BOX, halfExtents=list(TOOL_HALF_EXTENTS),
