@@ -271,6 +271,7 @@ class Relay(Scene):
         if episode["source"] is not None:
             world.append(self._platform(episode["source"]))
         self._base_bodies = {}
+        self._stale_bases: set[str] = set()           # bases whose boxes are not moved yet
         for agent, path in zip(self.agents, episode["paths"], strict=True):
             start = path(0.0)
             self._bases[agent.name] = start[:3].copy()
@@ -318,13 +319,20 @@ class Relay(Scene):
                                                           [0.0, 0.0, 1.0]]))
 
     def _move_base(self, name: str) -> None:
-        p, client = self._p, self.client
         x, y, yaw = self._bases[name].tolist()
-        quaternion = [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]
-        p.resetBasePositionAndOrientation(self.arms[name].body, [x, y, MOUNT], quaternion,
-                                          physicsClientId=client)
-        p.resetBasePositionAndOrientation(self._base_bodies[name], [x, y, MOUNT / 2],
-                                          quaternion, physicsClientId=client)
+        self._p.resetBasePositionAndOrientation(
+            self.arms[name].body, [x, y, MOUNT], [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)],
+            physicsClientId=self.client)
+        self._stale_bases.add(name)                   # its box is only seen: moved on render
+
+    def _sync_visuals(self) -> None:
+        p, client = self._p, self.client
+        for name in self._stale_bases:
+            x, y, yaw = self._bases[name].tolist()
+            p.resetBasePositionAndOrientation(self._base_bodies[name], [x, y, MOUNT / 2],
+                                              [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)],
+                                              physicsClientId=client)
+        self._stale_bases.clear()
 
     # ------------------------------------------------------------------ the tool
     # Poses as pybullet's (position, quaternion) tuples, composed by its multiplyTransforms:

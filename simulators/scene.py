@@ -367,6 +367,8 @@ class Scene(gymnasium.Env):
             self._steps += 1
             t = self._steps * dt
             self._after_step(t)
+            if self.render_mode == "human":
+                self._sync_visuals()
             while t + 1e-9 >= self._next_sample / self.sample_rate_hz:
                 self._sample(self._next_sample / self.sample_rate_hz)
             if self._frame_every is not None and t + 1e-9 >= len(self._frames) * self._frame_every:
@@ -504,10 +506,18 @@ class Scene(gymnasium.Env):
         return {"t": self._time, "success": self.outcome.success, "done": self.outcome.done,
                 "reason": self.outcome.reason, **self.outcome.fields, **self._fields()}
 
+    def _sync_visuals(self) -> None:
+        """Bring bodies that are only seen (no collision shape) to where they belong.
+
+        Called before a frame is rendered and, with the GUI, after every physics step; a
+        scene that moves such bodies with its agents defers their moves to here.
+        """
+
     def render(self) -> np.ndarray | None:
         """An RGB frame, shape ``(height, width, 3)`` (``rgb_array``), else ``None``."""
         if self.render_mode != "rgb_array":
             return None
+        self._sync_visuals()
         p = self._p
         width, height = self.render_size
         target, distance, yaw, pitch = self.camera

@@ -565,6 +565,31 @@ def test_relay_expert_passes_the_tool_and_still_takers_fail(name):
         scene.close()
 
 
+def test_relay_base_boxes_are_where_the_arms_stand_when_a_frame_is_rendered():
+    """The boxes (seen, never touched) are moved only for a frame, to the arms' bases."""
+    scene = sim.make("mobile-meet", render_mode="rgb_array")
+    try:
+        scene.reset(seed=1)
+        for _ in range(60):
+            scene.step(scene.expert_action())
+        p = scene._p
+        moved = [name for name, base in scene._bases.items()
+                 if abs(base[0] - scene.homes[int(name[-1])][0]) > 0.05]
+        assert moved and scene._stale_bases                  # moved since the last frame
+        scene.render()
+        assert not scene._stale_bases
+        for name, base in scene._bases.items():
+            box, turn = p.getBasePositionAndOrientation(scene._base_bodies[name],
+                                                        physicsClientId=scene.client)
+            arm, arm_turn = p.getBasePositionAndOrientation(scene.arms[name].body,
+                                                            physicsClientId=scene.client)
+            np.testing.assert_allclose(box[:2], base[:2], atol=1e-9)
+            np.testing.assert_allclose(box[:2], arm[:2], atol=1e-9)
+            np.testing.assert_allclose(turn, arm_turn, atol=1e-7)
+    finally:
+        scene.close()
+
+
 def test_brigade_has_three_to_five_agents_and_checks_them():
     scene = sim.make("brigade", agents=5)
     try:
