@@ -233,11 +233,19 @@ class BlockPosterior:
 
     @property
     def responsibilities(self) -> np.ndarray:
-        """Posterior over components ``p(k | readings)``, shape ``(K,)`` (log-space softmax)."""
-        if self.log_weights.shape[0] == 1 and math.isfinite(self.log_weights[0]):
-            return np.array([1.0])
-        lw = self.log_weights - logsumexp(self.log_weights)
-        return np.exp(lw)
+        """Posterior over components ``p(k | readings)``, shape ``(K,)`` (log-space softmax).
+
+        Computed once per posterior (a session reads it for every command and result);
+        each read returns a copy.
+        """
+        cached = self.__dict__.get("_responsibilities")
+        if cached is None:
+            if self.log_weights.shape[0] == 1 and math.isfinite(self.log_weights[0]):
+                cached = np.array([1.0])
+            else:
+                cached = np.exp(self.log_weights - logsumexp(self.log_weights))
+            object.__setattr__(self, "_responsibilities", cached)     # the class is frozen
+        return cached.copy()
 
     def shifted(self, log_factor: float) -> BlockPosterior:
         """The same posterior with ``log_factor`` added to every ``log_weights`` entry.

@@ -113,7 +113,7 @@ def check_reading(reading: Any, n_dofs: int) -> np.ndarray:
     z = np.asarray(reading, dtype=float)
     if z.shape != (n_dofs,):
         raise ValueError(f"expected a reading of shape ({n_dofs},), got {z.shape}")
-    if not np.all(np.isfinite(z)):
+    if not np.isfinite(z).all():
         raise ValueError("reading contains NaN or inf")
     return z
 

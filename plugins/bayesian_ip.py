@@ -1133,7 +1133,7 @@ class JointPhaseTracker:
             for c, at in self.retired.items():           # its forecast without readings
                 mean = self._frozen[c][0]
                 per_component[c] = min(mean[0] + (self._n_readings - at) * mean[1], 1.0)
-        return PhaseEstimate(min(max(phase, 0.0), 1.0), float(np.sqrt(spread)),
+        return PhaseEstimate(min(max(phase, 0.0), 1.0), math.sqrt(max(spread, 0.0)),
                              float(resp @ vel), per_component,
                              self.weights_posterior() if self._share else None)
 
