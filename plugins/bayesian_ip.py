@@ -101,6 +101,7 @@ from mixip.gaussian import (
     BlockPosterior,
     DeferredPosterior,
     downdate,
+    logsumexp,
 )
 from mixip.interfaces import PhaseEstimate, as_fitted
 from mixip.plugins.demonstrated_prior import (
@@ -122,8 +123,11 @@ from mixip.validation import (
 __all__ = ["JointEKF", "SubspaceEKF", "JointEnsemble", "JointPhaseTracker", "BayesianIP",
            "EnsembleBIP", "VelocityPrior", "demonstrated_velocity_prior", "fixed_velocity_prior",
            "velocity_hypotheses", "demo_responsibilities", "demo_masses", "merge_hypotheses",
-           "hypotheses_to_keep", "retire_components", "within_components",
-           "DEFAULT_EXPECTED_LENGTH"]
+           "hypotheses_to_keep", "retire_components", "within_components", "merge_cost",
+           "DEFAULT_EXPECTED_LENGTH", "MERGE_EVERY"]
+
+#: readings between two checks of :meth:`JointPhaseTracker._merge_converged`
+MERGE_EVERY = 10
 
 
 def _innovation_factor(cov: np.ndarray, what: str) -> np.ndarray:
@@ -974,6 +978,55 @@ def retire_components(log_weights: np.ndarray, component: np.ndarray, n_componen
     return frozen, ~np.isin(component, gone)
 
 
+def merge_cost(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarray
+               ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """Runnalls' bound for filtering hypotheses as their moment-matched Gaussian.
+
+    With the hypotheses' weights ``w_h`` (normalised among them) the moment-matched
+    Gaussian ``N(m, S)`` has the mixture's mean and covariance exactly; Runnalls (2007,
+    "Kullback-Leibler approach to Gaussian mixture reduction") bounds the divergence of
+    the mixture from it by ``B = 1/2 (log det S - sum_h w_h log det Sigma_h)`` nats.
+    Coordinates of zero variance in every hypothesis (a subspace filter's constant, an
+    ended phase) are left out; one of zero variance in some but not all, or a covariance
+    that is not positive definite, makes ``B`` infinite.
+
+    Parameters
+    ----------
+    means : ndarray, shape (G, S)
+    covs : ndarray, shape (G, S, S)
+    log_weights : ndarray, shape (G,)
+
+    Returns
+    -------
+    cost : float
+        ``B`` (>= 0 up to rounding), or ``inf``.
+    mean, cov : ndarray, shapes (S,) and (S, S)
+        ``m`` and ``S`` (exactly symmetric).
+    weights : ndarray, shape (G,)
+        The ``w_h``.
+    """
+    w = np.exp(log_weights - log_weights.max())
+    w /= w.sum()
+    mean = w @ means
+    dev = means - mean
+    g, d = means.shape
+    cov = (w @ covs.reshape(g, d * d)).reshape(d, d) + (dev * w[:, None]).T @ dev
+    cov = 0.5 * (cov + cov.T)
+    variances = np.diagonal(covs, axis1=1, axis2=2)
+    zero = variances == 0.0
+    fixed = zero.all(axis=0)
+    if (zero & ~fixed).any():
+        return math.inf, mean, cov, w
+    live = np.flatnonzero(~fixed)
+    blocks = np.concatenate([covs, cov[None]])[:, live[:, None], live]
+    try:
+        chol = np.linalg.cholesky(blocks)
+    except np.linalg.LinAlgError:
+        return math.inf, mean, cov, w
+    log_dets = 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
+    return 0.5 * float(log_dets[-1] - w @ log_dets[:-1]), mean, cov, w
+
+
 def within_components(values: np.ndarray, log_weights: np.ndarray, component: np.ndarray,
                       n_components: int) -> np.ndarray:
     """Each component's mean of ``values`` over its hypotheses, weighted within it.
@@ -1039,13 +1092,15 @@ class JointPhaseTracker:
 
     def __init__(self, model: Any, make_filter: Callable[[], JointEKF | JointEnsemble],
                  n_hypotheses: int = 1, *, share_posterior: bool = True,
-                 prune: float | None = None, retire: float | None = None) -> None:
+                 prune: float | None = None, retire: float | None = None,
+                 merge: float | None = None) -> None:
         self.model = model
         self._make_filter = make_filter
         self._n_hypotheses = n_hypotheses
         self._share = share_posterior
         self._prune = prune
         self._retire = retire
+        self._merge = merge
         self.reset()
 
     def reset(self) -> None:
@@ -1070,6 +1125,42 @@ class JointPhaseTracker:
                 self.component = self.component[keep]
         if self._retire is not None and len(self.retired) < self._n_components - 1:
             self._retire_components(self._retire)
+        if (self._merge is not None and self._n_readings % MERGE_EVERY == 0
+                and self.component.size > self._n_components - len(self.retired)):
+            self._merge_converged(self._merge)
+
+    def _merge_converged(self, tolerance: float) -> None:
+        """Filter each component whose hypotheses have converged as one Gaussian.
+
+        A component's hypotheses are replaced by their moment-matched Gaussian (its mean,
+        covariance and log-sum-exp log weight: every estimate and posterior of this reading
+        stays the same) when :func:`merge_cost` is at most ``tolerance`` nats.
+        """
+        f = self.filter
+        component = self.component
+        keep = np.ones(component.size, dtype=bool)
+        means = covs = log_w = previous = None
+        for k in np.unique(component):
+            rows = np.flatnonzero(component == k)
+            if rows.size < 2:
+                continue
+            cost, mean, cov, w = merge_cost(f.means[rows], f.covs[rows], f.log_weights[rows])
+            if not cost <= tolerance:
+                continue
+            if means is None:
+                means, covs, log_w = f.means.copy(), f.covs.copy(), f.log_weights.copy()
+                previous = None if f._previous is None else f._previous.copy()
+            first = rows[0]
+            means[first], covs[first] = mean, cov
+            log_w[first] = logsumexp(f.log_weights[rows])
+            if previous is not None:
+                previous[first] = w @ previous[rows]
+            keep[rows[1:]] = False
+        if means is None:
+            return
+        f.means, f.covs, f.log_weights, f._previous = means, covs, log_w, previous
+        f.keep(keep)
+        self.component = component[keep]
 
     def _retire_components(self, retire: float) -> None:
         """Retire the components more than ``retire`` nats below the best (see the class)."""
@@ -1372,7 +1463,7 @@ class BayesianIP(_JointEstimator):
                  velocity_noise: float = 0.005, noise_scale: float = 16.0,
                  share_posterior: bool = True, prune: float | None = 40.0,
                  retire: float | None = 1000.0, subspace: float | None = 1e-6,
-                 covariance_floor: float | None = 0.0) -> None:
+                 covariance_floor: float | None = 0.0, merge: float | None = None) -> None:
         super().__init__(expected_length, velocity_spread, velocity_weights, min_speed,
                          max_speed, initial_phase_std, phase_noise, velocity_noise,
                          noise_scale, share_posterior)
@@ -1383,6 +1474,7 @@ class BayesianIP(_JointEstimator):
                                                                   1e-3, open_low=True)
         self.covariance_floor = None if covariance_floor is None else check_positive_float(
             covariance_floor, "covariance_floor", allow_zero=True)
+        self.merge = None if merge is None else check_positive_float(merge, "merge")
 
     def start(self, model: Any) -> JointPhaseTracker:
         """Return a fresh tracker for a :class:`~mixip.interfaces.FittedModel` (or a model)."""
@@ -1411,13 +1503,13 @@ class BayesianIP(_JointEstimator):
                 return SubspaceEKF(prior, subspace, component, model.basis, alpha, **options)
         return JointPhaseTracker(model, make, self.n_velocities,
                                  share_posterior=self.share_posterior, prune=self.prune,
-                                 retire=self.retire)
+                                 retire=self.retire, merge=self.merge)
 
     def params(self) -> dict[str, Any]:
         """The constructor parameters (JSON-serialisable)."""
         return {**super().params(), "n_velocities": self.n_velocities, "prune": self.prune,
                 "retire": self.retire, "subspace": self.subspace,
-                "covariance_floor": self.covariance_floor}
+                "covariance_floor": self.covariance_floor, "merge": self.merge}
 
 
 class EnsembleBIP(_JointEstimator):

@@ -14,11 +14,13 @@ import mixip
 from mixip.datasets import synthetic_handover
 from mixip.gaussian import BlockPosterior, DeferredPosterior
 from mixip.plugins.bayesian_ip import (
+    MERGE_EVERY,
     BayesianIP,
     EnsembleBIP,
     JointEKF,
     demonstrated_velocity_prior,
     fixed_velocity_prior,
+    merge_cost,
     merge_hypotheses,
     velocity_hypotheses,
 )
@@ -799,3 +801,72 @@ def test_without_sharing_the_session_conditions_itself(data):
     np.testing.assert_allclose(session.posterior.means, expected.means, rtol=1e-12)
     with pytest.raises(ValueError, match="share_posterior must be True or False, got 1"):
         BayesianIP(share_posterior=1)
+
+
+def _gaussian_log_det(cov):
+    return float(np.linalg.slogdet(cov)[1])
+
+
+def test_merge_cost_is_runnalls_bound_of_the_moment_matched_gaussian():
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(2, 4, 4))
+    covs = a @ a.transpose(0, 2, 1) + 0.5 * np.eye(4)
+    means = rng.normal(size=(2, 4))
+    log_w = np.log([0.3, 0.7]) + 5.0
+    cost, mean, cov, w = merge_cost(means, covs, log_w)
+    np.testing.assert_allclose(w, [0.3, 0.7], rtol=1e-14)
+    np.testing.assert_allclose(mean, 0.3 * means[0] + 0.7 * means[1], rtol=1e-13)
+    d = means[0] - means[1]
+    expected = 0.3 * covs[0] + 0.7 * covs[1] + 0.3 * 0.7 * np.outer(d, d)  # Runnalls eq. 4
+    np.testing.assert_allclose(cov, expected, rtol=1e-12)
+    assert cost == pytest.approx(0.5 * (_gaussian_log_det(expected) - 0.3 * _gaussian_log_det(
+        covs[0]) - 0.7 * _gaussian_log_det(covs[1])), rel=1e-10)
+    same, *_ = merge_cost(np.repeat(means[:1], 3, axis=0), np.repeat(covs[:1], 3, axis=0),
+                          np.zeros(3))
+    assert abs(same) < 1e-12
+
+
+def test_merge_cost_leaves_out_fixed_coordinates_and_refuses_partly_fixed_ones():
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=(2, 3, 3))
+    inner = a @ a.transpose(0, 2, 1) + np.eye(3)
+    covs = np.zeros((2, 4, 4))
+    covs[:, :3, :3] = inner                      # the last coordinate is a constant
+    means = np.column_stack([rng.normal(size=(2, 3)), np.ones(2)])
+    cost, _, cov, _ = merge_cost(means, covs, np.zeros(2))
+    reference, *_ = merge_cost(means[:, :3], inner, np.zeros(2))
+    assert cost == pytest.approx(reference, rel=1e-12) and np.isfinite(cost)
+    assert np.all(cov[3] == 0.0)
+    covs[0, 0, :] = covs[0, :, 0] = 0.0          # one hypothesis's phase fixed, not the other's
+    assert merge_cost(means, covs, np.zeros(2))[0] == np.inf
+
+
+def test_merging_converged_hypotheses_keeps_the_estimate_of_that_reading(model, data):
+    """The moment-matched Gaussian has the component's moments: the estimate is the same."""
+    rows = data.trajectories[45][:, :6]
+    plain = _tracker(model, merge=None)
+    merged = _tracker(model, merge=1e9)
+    for i, row in enumerate(rows[:3 * MERGE_EVERY]):
+        a, b = plain.update(row), merged.update(row)
+        if i < MERGE_EVERY - 1:
+            assert merged.component.size == 5
+            assert a.phase == b.phase
+        elif i == MERGE_EVERY - 1:               # merged at this reading
+            assert merged.component.size == 1
+            assert_same_mixture_estimate(a, b, atol=1e-12)
+            np.testing.assert_allclose(b.posterior.covs, a.posterior.covs, rtol=0,
+                                       atol=1e-12 * np.abs(a.posterior.covs).max())
+            assert b.velocity == pytest.approx(a.velocity, abs=1e-15)
+            np.testing.assert_allclose(merged.filter.log_weights,
+                                       [np.logaddexp.reduce(plain.filter.log_weights)])
+    assert merged.component.size == 1
+    assert abs(a.phase - b.phase) < 0.01         # after it: one filter, nearly the same
+
+
+def test_hypotheses_that_disagree_are_not_merged(model, data):
+    tracker = _tracker(model, merge=1e-12)
+    for row in data.trajectories[45][:MERGE_EVERY, :6]:
+        tracker.update(row)
+    assert tracker.component.size == 5
+    with pytest.raises(ValueError, match="merge must be a finite number > 0"):
+        _tracker(model, merge=0.0)
