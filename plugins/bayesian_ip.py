@@ -1123,7 +1123,11 @@ class JointPhaseTracker:
             if keep is not None:
                 self.filter.keep(keep)
                 self.component = self.component[keep]
-        if self._retire is not None and len(self.retired) < self._n_components - 1:
+        lw = self.filter.log_weights
+        # a component's best is at least the smallest log weight: none can be retired
+        # while the log weights span less than ``retire``
+        if (self._retire is not None and len(self.retired) < self._n_components - 1
+                and lw.max() - lw.min() > self._retire):
             self._retire_components(self._retire)
         if (self._merge is not None and self._n_readings % MERGE_EVERY == 0
                 and self.component.size > self._n_components - len(self.retired)):
