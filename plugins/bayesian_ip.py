@@ -1458,6 +1458,20 @@ class BayesianIP(_JointEstimator):
         observed, 10 demonstrations 1.97 / 2.53 / 1.61 against 1.78 / 2.45 / 1.79), 65
         runs losing the phase in both. At floor 0 the ``subspace`` applies to every model
         with fewer demonstrations than half its observed weights.
+    merge : float or None
+        Every :data:`MERGE_EVERY` readings, a component whose velocity hypotheses are
+        within ``merge`` nats of their moment-matched Gaussian (:func:`merge_cost`,
+        Runnalls' bound on the divergence) is filtered as that one Gaussian from then on
+        (> 0; ``None``, the default, never merges). The merge keeps that reading's
+        estimate and posterior (the component's mean, covariance and weight); afterwards
+        the one filter only approximates the mixture. The hypotheses rarely converge so
+        far: with ``merge=0.1`` on the benchmark family, the UR5 reaches and the strokes
+        (100 held-out demonstrations per member) the RMSE over the true-phase oracle was
+        1.449 in geometric mean over the 36 points against 1.443 (10 demonstrations at 50 %
+        observed 2.77 against 2.53, the strokes at 30 % 1.79 against 1.68, the rest within
+        0.5 %), 69 runs of 3,900 losing the phase against 65, and no reading faster; on the
+        ``brigade`` scene's model, whose five hypotheses converge to within 0.06-0.1 nats by
+        a fifth of an episode, a step took 300 µs instead of 390 µs.
     """
 
     def __init__(self, *, expected_length: float | None = None, velocity_spread: float = 0.3,

@@ -313,7 +313,10 @@ class Scene(gymnasium.Env):
         """Set the joint-position targets of the agent ``name`` (shape ``(6,)``)."""
         arm = self.arms[name]
         # np.clip's own overhead is twice that of the two ufuncs it comes to
-        arm.target = np.minimum(np.maximum(np.asarray(q, dtype=float), arm.lower), arm.upper)
+        target = np.minimum(np.maximum(np.asarray(q, dtype=float), arm.lower), arm.upper)
+        if (target == arm.target).all():      # the motors hold these already (a scripted
+            return                            # agent standing still, every physics step)
+        arm.target = target
         self._apply_targets(arm)
 
     def joints(self, name: str) -> tuple[np.ndarray, np.ndarray]:
