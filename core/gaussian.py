@@ -37,6 +37,7 @@ __all__ = [
     "LowRank",
     "BlockPosterior",
     "DeferredPosterior",
+    "CoordinatePosterior",
     "Regression",
     "trajectory_moments",
     "mixture_moments",
@@ -439,6 +440,40 @@ class DeferredPosterior(BlockPosterior):
         return (k, m, m)
 
 
+class CoordinatePosterior(DeferredPosterior):
+    """A :class:`DeferredPosterior` whose means are an affine map of coordinates.
+
+    ``means[k] = affine[k] @ coordinates[k]``: a filter in a subspace of the weights
+    (:class:`~mixip.plugins.weight_subspace.WeightSubspace`) hands its posterior over so,
+    and a session's command then maps the coordinates, not the weights
+    (:meth:`Regression.controlled_means`).
+
+    Parameters
+    ----------
+    means, covs, log_weights, n_dofs, n_steps, low_rank
+        As for :class:`DeferredPosterior`.
+    coordinates : ndarray, shape (K, D), optional
+    affine : ndarray, shape (K, M, D), optional
+        Both or neither (then it is a :class:`DeferredPosterior`, as after
+        ``dataclasses.replace``).
+
+    Raises
+    ------
+    ValueError
+        If only one of ``coordinates`` and ``affine`` is given.
+    """
+
+    def __init__(self, means: np.ndarray, covs: Callable[[], np.ndarray] | np.ndarray,
+                 log_weights: np.ndarray, n_dofs: int, n_steps: int = 0,
+                 low_rank: LowRank | None = None, *, coordinates: np.ndarray | None = None,
+                 affine: np.ndarray | None = None) -> None:
+        if (coordinates is None) != (affine is None):
+            raise ValueError("give both coordinates and affine, or neither")
+        super().__init__(means, covs, log_weights, n_dofs, n_steps, low_rank)
+        object.__setattr__(self, "coordinates", coordinates)
+        object.__setattr__(self, "affine", affine)
+
+
 def _low_rank_posterior(noise: np.ndarray, factors: np.ndarray, gram: np.ndarray,
                         p: int) -> tuple[np.ndarray, float]:
     """Posterior covariance and ``log det(I + Sigma G)`` for ``Sigma = Psi + F F^T``.
@@ -589,13 +624,25 @@ class Regression:
             np.multiply(cov + cov.T, 0.5, out=covs[c])
         return means, covs
 
-    def controlled_means(self, posterior: BlockPosterior, n_basis: int) -> np.ndarray:
+    def controlled_means(self, posterior: BlockPosterior, n_basis: int, *,
+                         through: np.ndarray | None = None) -> np.ndarray:
         """The means of ``w_c`` by DOF, shape ``(K, Q, N)``: :meth:`predict_at`'s without ``phi``.
 
         ``mu_c + A (m - mu_o)``, computed as ``(mu_c - A mu_o) + A m``, one matrix-vector
         product per component (``O(K Mc M)``); the mean at a basis row ``phi`` is then this
         times ``phi``, ``O(K Q N)``. A session computes it once per posterior, however many
         phases it commands at (the step's and the control loop's extrapolated one).
+
+        Parameters
+        ----------
+        posterior : BlockPosterior
+        n_basis : int
+            ``N``.
+        through : ndarray, shape (K, Mc, D), optional
+            ``A [U_k, mu_k]`` (:meth:`through`) for a posterior whose means are
+            ``[U_k, mu_k] z_k`` (``posterior.coordinates``, shape ``(K, D)``, of a
+            :class:`~mixip.plugins.weight_subspace.WeightSubspace`): then ``A m`` is
+            ``(A [U_k, mu_k]) z_k``, ``O(K Mc D)``.
         """
         k, mc, _ = self.gain.shape
         offset = self.__dict__.get("_offset")
@@ -603,9 +650,22 @@ class Regression:
             offset = self.__dict__["_offset"] = (
                 self.mean_c - np.einsum("kcm,km->kc", self.gain, self.mean_o))
         means = np.empty((k, mc))
-        for c in range(k):            # 2-D products with .dot: the per-call cost dominates
-            means[c] = offset[c] + self.gain[c].dot(posterior.means[c])
+        if through is not None:
+            coordinates = posterior.coordinates
+            for c in range(k):
+                means[c] = offset[c] + through[c].dot(coordinates[c])
+        else:
+            for c in range(k):        # 2-D products with .dot: the per-call cost dominates
+                means[c] = offset[c] + self.gain[c].dot(posterior.means[c])
         return means.reshape(k, mc // n_basis, n_basis)
+
+    def through(self, affine: np.ndarray) -> np.ndarray:
+        """``A_k M_k`` for weights ``w_o = M_k z`` of coordinates ``z``: ``(K, Mc, D)``.
+
+        ``affine`` has shape ``(K, M, D)``; :meth:`controlled_means` then costs ``O(K Mc
+        D)`` instead of ``O(K Mc M)``.
+        """
+        return self.gain @ affine
 
     def _point_form(self, n_b: int) -> tuple:
         """``A``, ``mu_c - A mu_o`` and ``S`` arranged for :meth:`predict_at` by DOF.

@@ -549,6 +549,7 @@ class Session:
         self.tracker = self.model.backends_["phase"][1].start(self.model.fitted_)
         self.posterior = self.prior
         self._means_cache: tuple[Any, np.ndarray] | None = None
+        self._through: tuple[np.ndarray, np.ndarray] | None = None  # affine, A affine
         self.previous_reading: tuple[np.ndarray, np.ndarray] | None = None
         self.halted = False
         self.reason: str | None = None
@@ -704,8 +705,15 @@ class Session:
         """
         cached = self._means_cache
         if cached is None or cached[0] is not self.posterior:
-            cached = self._means_cache = (self.posterior, self.model._regression.controlled_means(
-                self.posterior, n_basis))
+            regression = self.model._regression
+            affine = getattr(self.posterior, "affine", None)    # means in coordinates
+            through = None
+            if affine is not None:
+                if self._through is None or self._through[0] is not affine:
+                    self._through = (affine, regression.through(affine))   # once a filter
+                through = self._through[1]
+            cached = self._means_cache = (self.posterior, regression.controlled_means(
+                self.posterior, n_basis, through=through))
         return cached[1]
 
     def basis_row(self, phase: float) -> np.ndarray:

@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from mixip.gaussian import BlockPosterior, DeferredPosterior
+from mixip.gaussian import BlockPosterior, CoordinatePosterior
 
 __all__ = ["WeightSubspace", "component_ranges"]
 
@@ -207,7 +207,8 @@ class WeightSubspace:
         """The posterior over the weights of one over ``[z, 1]`` (one row per component).
 
         Means ``mu_k + U_k z_k``; covariances ``U_k Sigma_z U_k^T + R_k``, formed when first
-        read (a :class:`~mixip.gaussian.DeferredPosterior`).
+        read; the coordinates ``[z_k, 1]`` and ``[U_k, mu_k]`` go with it (a
+        :class:`~mixip.gaussian.CoordinatePosterior`).
         """
         r = self.rank
         means = (self.affine @ posterior.means[:, :, None])[..., 0]
@@ -217,7 +218,8 @@ class WeightSubspace:
             full = u @ posterior.covs[:, :r, :r] @ u.transpose(0, 2, 1) + self.rest
             return 0.5 * (full + full.transpose(0, 2, 1))
 
-        return DeferredPosterior(means, covs, posterior.log_weights, self.n_dofs)
+        return CoordinatePosterior(means, covs, posterior.log_weights, self.n_dofs,
+                                   coordinates=posterior.means, affine=self.affine)
 
 
 def component_ranges(component: np.ndarray, n_components: int) -> list[tuple[int, int, int]]:

@@ -5,7 +5,7 @@ import pytest
 
 import mixip
 from mixip.datasets import synthetic_handover
-from mixip.gaussian import BlockPosterior
+from mixip.gaussian import BlockPosterior, CoordinatePosterior
 from mixip.interfaces import as_fitted
 from mixip.noise import whiten
 from mixip.plugins.bases import GaussianBasis
@@ -215,3 +215,34 @@ def test_a_posterior_read_later_is_the_one_of_its_reading(data, name):
     fresh = model.session()
     for row, result in zip(rows, kept, strict=True):
         np.testing.assert_array_equal(result.command_cov, fresh.step(row).command_cov)
+
+
+@pytest.mark.parametrize("name", ["bip", "velocity-grid"])
+def test_commands_from_the_coordinates_equal_those_from_the_weights(data, name):
+    """A session maps a subspace filter's coordinates to the command: the same means."""
+    model = mixip.InteractionPrimitives(observed="leader", n_basis=10, phase=name,
+                                        mixture="gmm", mixture_params={"n_components": 2},
+                                        random_state=0).fit(data.demonstrations(range(16)))
+    session = model.session()
+    regression = model._regression
+    for i, row in enumerate(data.trajectories[31][:60, :6]):
+        out = session.step(row)
+        post = session.posterior
+        if i == 0:
+            assert isinstance(post, CoordinatePosterior) and post.coordinates is not None
+            np.testing.assert_allclose(
+                (post.affine @ post.coordinates[..., None])[..., 0], post.means, rtol=0,
+                atol=1e-13 * np.abs(post.means).max())
+        plain = regression.controlled_means(post, 10)              # through the weights
+        phi = session.basis_row(out.phase)
+        expected = model._combined_mean(post.responsibilities, plain @ phi)
+        np.testing.assert_allclose(out.command, expected, rtol=0,
+                                   atol=1e-11 * np.abs(expected).max())
+
+
+def test_a_coordinate_posterior_needs_both_its_coordinates_and_their_map():
+    means, covs = np.zeros((1, 4)), np.zeros((1, 4, 4))
+    with pytest.raises(ValueError, match="give both coordinates and affine, or neither"):
+        CoordinatePosterior(means, covs, np.zeros(1), 2, coordinates=np.zeros((1, 3)))
+    plain = CoordinatePosterior(means, covs, np.zeros(1), 2)
+    assert plain.affine is None and plain.coordinates is None
