@@ -821,8 +821,9 @@ def velocity_hypotheses(prior: BlockPosterior, velocity: VelocityPrior, n_hypoth
 def merge_hypotheses(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarray,
                      component: np.ndarray, n_components: int, n_dofs: int, *,
                      skip: int = 0, deferred: bool = False,
-                     frozen: Mapping[int, tuple[np.ndarray, np.ndarray]] | None = None
-                     ) -> BlockPosterior:
+                     frozen: Mapping[int, tuple[np.ndarray, np.ndarray]] | None = None,
+                     with_states: bool = False
+                     ) -> BlockPosterior | tuple[BlockPosterior, np.ndarray]:
     """One Gaussian per component from weighted Gaussian hypotheses (moment matching).
 
     Component ``k``'s hypotheses ``h`` (``component[h] == k``) with weights ``w_h``
@@ -856,11 +857,15 @@ def merge_hypotheses(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarra
         state's mean ``(S,)`` and covariance ``(S, S)``, taken as they are, with log weight
         ``-inf``.
 
+    with_states : bool
+        Also return the merged whole states' means ``(K, S)``, the skipped entries too
+        (``bip``'s per-component phase is their first column).
+
     Returns
     -------
     BlockPosterior
         Means ``(K, M)``, covariances ``(K, M, M)`` (views into ``(K, S, S)`` arrays when
-        ``skip > 0``), exactly symmetric.
+        ``skip > 0``), exactly symmetric; with ``with_states``, ``(posterior, states)``.
     """
     s = means.shape[1]
     out_means = np.empty((n_components, s))
@@ -905,8 +910,10 @@ def merge_hypotheses(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarra
         return out[:, skip:, skip:]
 
     if deferred:
-        return DeferredPosterior(out_means[:, skip:], merged_covs, out_log_w, n_dofs)
-    return BlockPosterior(out_means[:, skip:], merged_covs(), out_log_w, n_dofs)
+        merged = DeferredPosterior(out_means[:, skip:], merged_covs, out_log_w, n_dofs)
+    else:
+        merged = BlockPosterior(out_means[:, skip:], merged_covs(), out_log_w, n_dofs)
+    return (merged, out_means) if with_states else merged
 
 
 def hypotheses_to_keep(log_weights: np.ndarray, component: np.ndarray, prune: float
@@ -929,7 +936,10 @@ def hypotheses_to_keep(log_weights: np.ndarray, component: np.ndarray, prune: fl
     keep = log_weights >= log_weights.max() - prune
     if keep.all():
         return None
-    for c in np.unique(component[~keep]):                # each component keeps its best
+    low = component[~keep]
+    if np.bincount(component)[low].max() == 1:         # each one its component's last: kept
+        return None
+    for c in np.unique(low):                             # each component keeps its best
         own = np.flatnonzero(component == c)
         keep[own[np.argmax(log_weights[own])]] = True
     return None if keep.all() else keep
@@ -1219,18 +1229,25 @@ class JointPhaseTracker:
         resp /= resp.sum()
         phase = float(resp @ tau)
         spread = float(resp @ (var + (tau - phase) ** 2))
+        posterior = None
         if self._n_hypotheses == 1 and not self.retired:
             per_component = tau.copy()
         elif self._n_components == 1:           # one task: its phase is the phase
             per_component = np.array([phase])
         else:                                   # weighted over each component's hypotheses
-            per_component = within_components(tau, lw, self.component, self._n_components)
+            if self._share and isinstance(self.filter, JointEKF):
+                # the merged states' phases: the same within-component weights
+                posterior, states = self._weights_and_states()
+                per_component = states[:, 0].copy()
+            else:
+                per_component = within_components(tau, lw, self.component, self._n_components)
             for c, at in self.retired.items():           # its forecast without readings
                 mean = self._frozen[c][0]
                 per_component[c] = min(mean[0] + (self._n_readings - at) * mean[1], 1.0)
+        if posterior is None and self._share:
+            posterior = self.weights_posterior()
         return PhaseEstimate(min(max(phase, 0.0), 1.0), math.sqrt(max(spread, 0.0)),
-                             float(resp @ vel), per_component,
-                             self.weights_posterior() if self._share else None)
+                             float(resp @ vel), per_component, posterior)
 
     def weights_posterior(self) -> BlockPosterior:
         """The filter's posterior over the observed weights, one Gaussian per component.
@@ -1259,6 +1276,15 @@ class JointPhaseTracker:
             merged = merge_hypotheses(means, covs, log_w, self.component, self._n_components,
                                       p, skip=skip, deferred=True, frozen=self._frozen)
         return f.weights(merged) if isinstance(f, JointEKF) else merged
+
+    def _weights_and_states(self) -> tuple[BlockPosterior, np.ndarray]:
+        """:meth:`weights_posterior` of a :class:`JointEKF` and its merged states ``(K, D)``."""
+        f = self.filter
+        merged, states = merge_hypotheses(
+            f.means, f.covs, np.asarray(f.log_weights, dtype=float), self.component,
+            self._n_components, self.model.n_observed_dofs, skip=2, deferred=True,
+            frozen=self._frozen, with_states=True)
+        return f.weights(merged), states
 
     def batch(self, observed_rows: np.ndarray, phases: np.ndarray | None) -> np.ndarray:
         """Phases of a whole prefix, shape ``(n_steps,)``, from a fresh filter.

@@ -23,6 +23,7 @@ from mixip.plugins.bayesian_ip import (
     merge_cost,
     merge_hypotheses,
     velocity_hypotheses,
+    within_components,
 )
 
 WIDE = {"min_speed": 0.0, "max_speed": 1e6}      # velocity bounds that do not bind here
@@ -870,3 +871,20 @@ def test_hypotheses_that_disagree_are_not_merged(model, data):
     assert tracker.component.size == 5
     with pytest.raises(ValueError, match="merge must be a finite number > 0"):
         _tracker(model, merge=0.0)
+
+
+def test_per_component_phases_are_each_tasks_weighted_phase():
+    """From the merged states when the posterior is shared, as within_components has them."""
+    tasks = synthetic_handover(40, n_tasks=2, rng=4)
+    model = mixip.InteractionPrimitives(observed="leader", n_basis=10, phase="bip").fit(
+        tasks.demonstrations(range(30)))
+    shared = model.backends_["phase"][1].start(model)
+    alone = model.with_phase("bip", {"share_posterior": False}).backends_["phase"][1].start(
+        model)
+    for row in tasks.trajectories[32][:80, :6]:
+        a, b = shared.update(row), alone.update(row)
+        f = shared.filter
+        live = np.unique(shared.component)
+        expected = within_components(f.means[:, 0], f.log_weights, shared.component, 2)
+        np.testing.assert_allclose(a.per_component[live], expected[live], rtol=0, atol=1e-14)
+        np.testing.assert_allclose(a.per_component, b.per_component, rtol=0, atol=1e-14)
