@@ -142,8 +142,9 @@ class Relay(Scene):
         self.destination = self.homes[-1] + [STATION + 0.35, 0.0]
         middle = (self.homes[-1][0] - 0.9) / 2 + 0.45
         self.camera = ((middle, 0.0, 0.6), 2.2 + 0.9 * self.n_agents, 10.0, -35.0)
-        self._bases: dict[str, np.ndarray] = {}
-        self._base_targets: dict[str, np.ndarray] = {}
+        # (x, y, yaw) as floats: read and moved every physics step
+        self._bases: dict[str, tuple[float, float, float]] = {}
+        self._base_targets: dict[str, tuple[float, float, float]] = {}
         super().__init__(render_mode, sensor_noise=sensor_noise, time_step=time_step,
                          position_gain=position_gain)
 
@@ -162,12 +163,12 @@ class Relay(Scene):
         return np.concatenate([self._bases[name], q]), np.concatenate([np.zeros(3), qd])
 
     def _positions(self, name: str) -> list[float]:
-        return self._bases[name].tolist() + super()._positions(name)
+        return [*self._bases[name], *super()._positions(name)]
 
     def set_target(self, name: str, q: np.ndarray) -> None:
         """Targets of the agent ``name``: the base's pose then the arm's joints (``(9,)``)."""
         q = np.asarray(q, dtype=float)
-        self._base_targets[name] = q[:3].copy()
+        self._base_targets[name] = tuple(q[:3].tolist())
         super().set_target(name, q[3:])
 
     # ------------------------------------------------------------------ episode
@@ -274,8 +275,8 @@ class Relay(Scene):
         self._stale_bases: set[str] = set()           # bases whose boxes are not moved yet
         for agent, path in zip(self.agents, episode["paths"], strict=True):
             start = path(0.0)
-            self._bases[agent.name] = start[:3].copy()
-            self._base_targets[agent.name] = start[:3].copy()
+            self._bases[agent.name] = tuple(start[:3].tolist())
+            self._base_targets[agent.name] = tuple(start[:3].tolist())
             arm = self.load_arm(agent.name, self._mount(start[:3]), start[3:])
             visual = p.createVisualShape(p.GEOM_BOX, halfExtents=list(BASE_HALF_EXTENTS),
                                          rgbaColor=[0.95, 0.6, 0.1, 1.0],
@@ -319,7 +320,7 @@ class Relay(Scene):
                                                           [0.0, 0.0, 1.0]]))
 
     def _move_base(self, name: str) -> None:
-        x, y, yaw = self._bases[name].tolist()
+        x, y, yaw = self._bases[name]
         self._p.resetBasePositionAndOrientation(
             self.arms[name].body, [x, y, MOUNT], [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)],
             physicsClientId=self.client)
@@ -328,7 +329,7 @@ class Relay(Scene):
     def _sync_visuals(self) -> None:
         p, client = self._p, self.client
         for name in self._stale_bases:
-            x, y, yaw = self._bases[name].tolist()
+            x, y, yaw = self._bases[name]
             p.resetBasePositionAndOrientation(self._base_bodies[name], [x, y, MOUNT / 2],
                                               [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)],
                                               physicsClientId=client)
@@ -372,7 +373,7 @@ class Relay(Scene):
 
     def _free_end(self, taker: str) -> float:
         """The end a taker takes: the one nearer its base."""
-        x, y = self._bases[taker][:2].tolist()
+        x, y, _ = self._bases[taker]
         ends = {e: math.hypot(point[0] - x, point[1] - y)
                 for e in (-1.0, 1.0) for point in (self._grasp_point(e),)}
         return min(ends, key=ends.get)
@@ -418,14 +419,14 @@ class Relay(Scene):
         reach, turn = self.base_speed * dt, _TURN_RATE * dt
         for agent in self.agents:                     # in floats: 3-vectors, every step
             name = agent.name
-            x, y, yaw = self._bases[name].tolist()
-            tx, ty, tyaw = self._base_targets[name].tolist()
+            x, y, yaw = self._bases[name]
+            tx, ty, tyaw = self._base_targets[name]
             dx, dy = tx - x, ty - y
             dyaw = (tyaw - yaw + math.pi) % (2 * math.pi) - math.pi
             if dx != 0.0 or dy != 0.0 or dyaw != 0.0:  # a base at its target stays put
-                self._bases[name] = np.array([x + min(max(dx, -reach), reach),
-                                              y + min(max(dy, -reach), reach),
-                                              yaw + min(max(dyaw, -turn), turn)])
+                self._bases[name] = (x + min(max(dx, -reach), reach),
+                                     y + min(max(dy, -reach), reach),
+                                     yaw + min(max(dyaw, -turn), turn))
                 self._move_base(name)
 
     def _after_step(self, t: float) -> None:
