@@ -996,9 +996,10 @@ def merge_cost(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarray
     Gaussian ``N(m, S)`` has the mixture's mean and covariance exactly; Runnalls (2007,
     "Kullback-Leibler approach to Gaussian mixture reduction") bounds the divergence of
     the mixture from it by ``B = 1/2 (log det S - sum_h w_h log det Sigma_h)`` nats.
-    Coordinates of zero variance in every hypothesis (a subspace filter's constant, an
-    ended phase) are left out; one of zero variance in some but not all, or a covariance
-    that is not positive definite, makes ``B`` infinite.
+    Coordinates of zero variance and the same value in every hypothesis (a subspace
+    filter's constant, an ended phase) are left out and kept exactly; one of zero variance
+    in some but not all, or of zero variance and different values, or a covariance that is
+    not positive definite, makes ``B`` infinite.
 
     Parameters
     ----------
@@ -1025,8 +1026,11 @@ def merge_cost(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarray
     variances = np.diagonal(covs, axis1=1, axis2=2)
     zero = variances == 0.0
     fixed = zero.all(axis=0)
-    if (zero & ~fixed).any():
+    if (zero & ~fixed).any() or (means[:, fixed] != means[0, fixed]).any():
         return math.inf, mean, cov, w
+    mean[fixed] = means[0, fixed]                 # exactly, with no variance (not rounded)
+    cov[fixed, :] = 0.0
+    cov[:, fixed] = 0.0
     live = np.flatnonzero(~fixed)
     blocks = np.concatenate([covs, cov[None]])[:, live[:, None], live]
     try:

@@ -145,6 +145,8 @@ class Relay(Scene):
         # (x, y, yaw) as floats: read and moved every physics step
         self._bases: dict[str, tuple[float, float, float]] = {}
         self._base_targets: dict[str, tuple[float, float, float]] = {}
+        self._base_bodies: dict[str, int] = {}
+        self._stale_bases: set[str] = set()           # bases whose boxes are not moved yet
         super().__init__(render_mode, sensor_noise=sensor_noise, time_step=time_step,
                          position_gain=position_gain)
 
@@ -272,7 +274,7 @@ class Relay(Scene):
         if episode["source"] is not None:
             world.append(self._platform(episode["source"]))
         self._base_bodies = {}
-        self._stale_bases: set[str] = set()           # bases whose boxes are not moved yet
+        self._stale_bases = set()
         for agent, path in zip(self.agents, episode["paths"], strict=True):
             start = path(0.0)
             self._bases[agent.name] = tuple(start[:3].tolist())
@@ -286,6 +288,7 @@ class Relay(Scene):
             for link in range(-1, p.getNumJoints(arm.body, physicsClientId=client)):
                 p.setCollisionFilterGroupMask(arm.body, link, 0, 0, physicsClientId=client)
             self._move_base(agent.name)
+        self._sync_visuals()                          # the boxes where the episode starts
         for body in world:
             # the tool's group only: static bodies' contacts with one another change nothing
             p.setCollisionFilterGroupMask(body, -1, 0b01, 0b10, physicsClientId=client)

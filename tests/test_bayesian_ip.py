@@ -838,6 +838,11 @@ def test_merge_cost_leaves_out_fixed_coordinates_and_refuses_partly_fixed_ones()
     reference, *_ = merge_cost(means[:, :3], inner, np.zeros(2))
     assert cost == pytest.approx(reference, rel=1e-12) and np.isfinite(cost)
     assert np.all(cov[3] == 0.0)
+    mean = merge_cost(means, covs, np.zeros(2))[1]
+    assert mean[3] == 1.0                        # kept exactly, not rounded
+    other = means.copy()
+    other[1, 3] = 2.0                            # fixed, but at different values
+    assert merge_cost(other, covs, np.zeros(2))[0] == np.inf
     covs[0, 0, :] = covs[0, :, 0] = 0.0          # one hypothesis's phase fixed, not the other's
     assert merge_cost(means, covs, np.zeros(2))[0] == np.inf
 

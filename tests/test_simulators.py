@@ -569,7 +569,9 @@ def test_relay_base_boxes_are_where_the_arms_stand_when_a_frame_is_rendered():
     """The boxes (seen, never touched) are moved only for a frame, to the arms' bases."""
     scene = sim.make("mobile-meet", render_mode="rgb_array")
     try:
+        assert scene.render().shape[2] == 3                  # before any episode too
         scene.reset(seed=1)
+        assert not scene._stale_bases                        # placed where they start
         for _ in range(60):
             scene.step(scene.expert_action())
         p = scene._p
