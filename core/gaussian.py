@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -645,10 +646,7 @@ class Regression:
             ``(A [U_k, mu_k]) z_k``, ``O(K Mc D)``.
         """
         k, mc, _ = self.gain.shape
-        offset = self.__dict__.get("_offset")
-        if offset is None:
-            offset = self.__dict__["_offset"] = (
-                self.mean_c - np.einsum("kcm,km->kc", self.gain, self.mean_o))
+        offset = self._offset
         means = np.empty((k, mc))
         if through is not None:
             coordinates = posterior.coordinates
@@ -677,10 +675,14 @@ class Regression:
         if n_b not in cache:
             k, mc, m = self.gain.shape
             q = mc // n_b
-            offset = self.mean_c - np.einsum("kcm,km->kc", self.gain, self.mean_o)
-            cache[n_b] = (self.gain.reshape(k, q, n_b, m), offset.reshape(k, q, n_b),
+            cache[n_b] = (self.gain.reshape(k, q, n_b, m), self._offset.reshape(k, q, n_b),
                           self.residual_cov.reshape(k, q, n_b, mc))
         return cache[n_b]
+
+    @cached_property
+    def _offset(self) -> np.ndarray:
+        """``mu_c - A mu_o``, shape ``(K, Mc)``: the controlled means at ``m = 0``."""
+        return self.mean_c - np.einsum("kcm,km->kc", self.gain, self.mean_o)
 
     def predict(self, posterior: BlockPosterior) -> tuple[np.ndarray, np.ndarray]:
         """Means ``(K, Mc)`` and covariances ``(K, Mc, Mc)`` of ``w_c`` given the posterior."""

@@ -1239,9 +1239,10 @@ class JointPhaseTracker:
         elif self._n_components == 1:           # one task: its phase is the phase
             per_component = np.array([phase])
         else:                                   # weighted over each component's hypotheses
-            if self._share and isinstance(self.filter, JointEKF):
-                # the merged states' phases: the same within-component weights
-                posterior, states = self._weights_and_states()
+            states = None
+            if self._share:
+                posterior, states = self._posterior_and_states()
+            if states is not None:              # the same within-component weights
                 per_component = states[:, 0].copy()
             else:
                 per_component = within_components(tau, lw, self.component, self._n_components)
@@ -1260,6 +1261,14 @@ class JointPhaseTracker:
         of its members); a component's velocity hypotheses are merged by
         :func:`merge_hypotheses`.
         """
+        return self._posterior_and_states()[0]
+
+    def _posterior_and_states(self) -> tuple[BlockPosterior, np.ndarray | None]:
+        """:meth:`weights_posterior`, and an EKF's merged whole states ``(K, D)`` or ``None``.
+
+        The states' phases are the per-component phases; ``None`` when nothing was merged
+        (one hypothesis per component, none retired) or for an ensemble.
+        """
         f = self.filter
         skip = 0
         # deferred merges below are safe: the EKF replaces, never edits, its arrays, and the
@@ -1275,20 +1284,13 @@ class JointPhaseTracker:
         log_w = np.asarray(f.log_weights, dtype=float)
         p = self.model.n_observed_dofs
         if self._n_hypotheses == 1 and not self.retired:
-            merged = BlockPosterior(means[:, skip:], covs[:, skip:, skip:], log_w, p)
-        else:
-            merged = merge_hypotheses(means, covs, log_w, self.component, self._n_components,
-                                      p, skip=skip, deferred=True, frozen=self._frozen)
-        return f.weights(merged) if isinstance(f, JointEKF) else merged
-
-    def _weights_and_states(self) -> tuple[BlockPosterior, np.ndarray]:
-        """:meth:`weights_posterior` of a :class:`JointEKF` and its merged states ``(K, D)``."""
-        f = self.filter
-        merged, states = merge_hypotheses(
-            f.means, f.covs, np.asarray(f.log_weights, dtype=float), self.component,
-            self._n_components, self.model.n_observed_dofs, skip=2, deferred=True,
-            frozen=self._frozen, with_states=True)
-        return f.weights(merged), states
+            return BlockPosterior(means[:, skip:], covs[:, skip:, skip:], log_w, p), None
+        merged, states = merge_hypotheses(means, covs, log_w, self.component,
+                                          self._n_components, p, skip=skip, deferred=True,
+                                          frozen=self._frozen, with_states=True)
+        if isinstance(f, JointEKF):
+            return f.weights(merged), states
+        return merged, None
 
     def batch(self, observed_rows: np.ndarray, phases: np.ndarray | None) -> np.ndarray:
         """Phases of a whole prefix, shape ``(n_steps,)``, from a fresh filter.
