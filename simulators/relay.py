@@ -40,7 +40,14 @@ from mixip.agents import Agent
 
 from .handover import DROPPED, GRIP, TCP_OFFSET, TOOL_HALF_EXTENTS, TOOL_MASS, _down
 from .kinematics import ArmKinematics, JointPath, pose
-from .scene import Scene, _check_positive, _check_seconds, _check_timing, _matrix_quaternion
+from .scene import (
+    Scene,
+    _check_positive,
+    _check_seconds,
+    _check_timing,
+    _matrix_quaternion,
+    transform_point,
+)
 
 __all__ = ["Brigade", "MobileMeet", "Relay"]
 
@@ -370,9 +377,7 @@ class Relay(Scene):
         return np.array(self._grasp_point(end))
 
     def _grasp_point(self, end: float) -> tuple[float, float, float]:
-        position, quaternion = self._tool_pose()
-        return self._p.multiplyTransforms(position, quaternion, _GRASP_POINTS[end],
-                                          _IDENTITY)[0]
+        return transform_point(*self._tool_pose(), _GRASP_POINTS[end])
 
     def _free_end(self, taker: str) -> float:
         """The end a taker takes: the one nearer its base."""

@@ -321,15 +321,17 @@ class Scene(gymnasium.Env):
 
     def joints(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """Joint positions and velocities of the agent ``name``, shapes ``(6,)``."""
-        arm = self.arms[name]
-        states = self._p.getJointStates(arm.body, list(arm.joints), physicsClientId=self.client)
+        states = self._joint_states(name)
         return (np.array([s[0] for s in states]), np.array([s[1] for s in states]))
 
     def _positions(self, name: str) -> list[float]:
         """The positions of :meth:`joints` as floats: the sampling path, without the rates."""
+        return [s[0] for s in self._joint_states(name)]
+
+    def _joint_states(self, name: str) -> list:
+        """The joint states (pybullet's tuples) of the agent ``name``'s arm."""
         arm = self.arms[name]
-        states = self._p.getJointStates(arm.body, list(arm.joints), physicsClientId=self.client)
-        return [s[0] for s in states]
+        return self._p.getJointStates(arm.body, list(arm.joints), physicsClientId=self.client)
 
     def tool_pose(self, name: str) -> np.ndarray:
         """World pose of the agent ``name``'s ``tool0`` link, shape ``(4, 4)``.
