@@ -1016,13 +1016,10 @@ def merge_cost(means: np.ndarray, covs: np.ndarray, log_weights: np.ndarray
     weights : ndarray, shape (G,)
         The ``w_h``.
     """
-    w = np.exp(log_weights - log_weights.max())
-    w /= w.sum()
-    mean = w @ means
-    dev = means - mean
-    g, d = means.shape
-    cov = (w @ covs.reshape(g, d * d)).reshape(d, d) + (dev * w[:, None]).T @ dev
-    cov = 0.5 * (cov + cov.T)
+    merged = merge_hypotheses(means, covs, log_weights, np.zeros(means.shape[0], dtype=int),
+                              1, 1)
+    mean, cov = merged.means[0], merged.covs[0]
+    w = np.exp(log_weights - merged.log_weights[0])
     variances = np.diagonal(covs, axis1=1, axis2=2)
     zero = variances == 0.0
     fixed = zero.all(axis=0)
