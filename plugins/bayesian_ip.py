@@ -1280,11 +1280,13 @@ class JointPhaseTracker:
             covs = 0.5 * (covs + covs.transpose(0, 2, 1))
         log_w = np.asarray(f.log_weights, dtype=float)
         p = self.model.n_observed_dofs
+        states = None
         if self._n_hypotheses == 1 and not self.retired:
-            return BlockPosterior(means[:, skip:], covs[:, skip:, skip:], log_w, p), None
-        merged, states = merge_hypotheses(means, covs, log_w, self.component,
-                                          self._n_components, p, skip=skip, deferred=True,
-                                          frozen=self._frozen, with_states=True)
+            merged = BlockPosterior(means[:, skip:], covs[:, skip:, skip:], log_w, p)
+        else:
+            merged, states = merge_hypotheses(means, covs, log_w, self.component,
+                                              self._n_components, p, skip=skip, deferred=True,
+                                              frozen=self._frozen, with_states=True)
         if isinstance(f, JointEKF):
             return f.weights(merged), states
         return merged, None

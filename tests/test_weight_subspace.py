@@ -240,6 +240,21 @@ def test_commands_from_the_coordinates_equal_those_from_the_weights(data, name):
                                    atol=1e-11 * np.abs(expected).max())
 
 
+@pytest.mark.parametrize("n_velocities", [1, 5])
+def test_the_shared_posterior_is_over_the_weights(model, data, n_velocities):
+    """With one hypothesis or several, a subspace filter hands over weights, not coordinates."""
+    tracker = BayesianIP(n_velocities=n_velocities).start(model)
+    assert type(tracker.filter) is SubspaceEKF
+    m = model.observed_prior_.means.shape
+    for row in data.trajectories[20][:5, :6]:
+        post = tracker.update(row).posterior
+        assert post.means.shape == m and post.covs.shape == (*m, m[1])
+        np.testing.assert_allclose((post.affine @ post.coordinates[..., None])[..., 0],
+                                   post.means, rtol=0, atol=1e-13 * np.abs(post.means).max())
+    session = model.with_phase("bip", {"n_velocities": n_velocities}).session()
+    assert not session.step(data.trajectories[20][0, :6]).halted
+
+
 def test_a_coordinate_posterior_needs_both_its_coordinates_and_their_map():
     means, covs = np.zeros((1, 4)), np.zeros((1, 4, 4))
     with pytest.raises(ValueError, match="give both coordinates and affine, or neither"):
