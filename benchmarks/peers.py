@@ -161,8 +161,8 @@ def all_set_names() -> list[str]:
 
 
 def load_sets(names: Sequence[str], n_test: int, data_dir: Path | None = None,
-              say: Callable[[str], None] = print, rotate: bool = True
-              ) -> tuple[list[BenchSet], dict[str, str]]:
+              say: Callable[[str], None] = print, rotate: bool = True,
+              family_seed: int = 0) -> tuple[list[BenchSet], dict[str, str]]:
     """Build the data sets ``names``.
 
     A recorded set of ``n`` demonstrations with ``n_train`` for training is cut into
@@ -187,6 +187,9 @@ def load_sets(names: Sequence[str], n_test: int, data_dir: Path | None = None,
         Receives the reason of each skipped set.
     rotate : bool
         Split each recorded set once per block (default) or once.
+    family_seed : int
+        Seed of :func:`mixip.family.benchmark_family`: another seed draws every family
+        member's demonstrations anew (the recorded sets are the same under every seed).
 
     Returns
     -------
@@ -200,7 +203,8 @@ def load_sets(names: Sequence[str], n_test: int, data_dir: Path | None = None,
     if unknown:
         raise ValueError(f"unknown data sets {unknown}; choose from {known}")
     family_names = [n for n in names if n not in RECORDED]
-    members = {m.name: m for m in mixip.family.benchmark_family(family_names, n_test=n_test)
+    members = {m.name: m for m in mixip.family.benchmark_family(family_names, n_test=n_test,
+                                                                 seed=family_seed)
                } if family_names else {}
     sets, skipped = [], {}
     for name in names:
@@ -862,7 +866,7 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
         data_dir: Path | str | None = None, mixip_phase: Sequence[str] = ("bip", "particle"),
         intprim_noise: Sequence[float] = (1.0, 4.0, 16.0),
         intprim_path: Path | str | None = None, blas_threads: int | None = 1,
-        calibration: str | None = None, rotate: bool = True,
+        calibration: str | None = None, rotate: bool = True, family_seed: int = 0,
         progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the benchmark and return every number.
 
@@ -892,6 +896,9 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
     rotate : bool
         Hold out every block of a recorded set in turn (:func:`load_sets`; default), or
         only its last block. ``quick`` holds out one block.
+    family_seed : int
+        Seed of the family's generator (:func:`load_sets`; default 0). mixip's defaults
+        were measured on seed 0; other seeds draw data they were not measured on.
     progress : callable, optional
         Receives progress lines (default: stderr).
 
@@ -921,7 +928,8 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
     results, checks = [], {}
     with limiter:
         bsets, set_reasons = load_sets(names, n_test, None if data_dir is None
-                                       else Path(data_dir), say, rotate=rotate and not quick)
+                                       else Path(data_dir), say, rotate=rotate and not quick,
+                                       family_seed=family_seed)
         grouped: dict[str, list[BenchSet]] = {}
         for bset in bsets:
             grouped.setdefault(bset.name, []).append(bset)
@@ -942,6 +950,7 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
             "settings": {"n_test": n_test, "quick": quick, "mixip_phase": list(mixip_phase),
                          "intprim_noise": list(intprim_noise), "blas_threads": blas_threads,
                          "calibration": calibration, "rotate": rotate and not quick,
+                         "family_seed": family_seed,
                          "n_basis": N_BASIS, "machine": platform.machine(),
                          "versions": versions},
             "elapsed_s": time.perf_counter() - t_start}
@@ -1085,6 +1094,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--one-split", action="store_true",
                         help="recorded sets: hold out only their last block of demonstrations "
                              "(default: every block in turn)")
+    parser.add_argument("--family-seed", type=int, default=0,
+                        help="seed of the benchmark family's generator (default 0, the "
+                             "seed mixip's defaults were measured on)")
     parser.add_argument("--json", type=Path, default=None, help="write every number here")
     args = parser.parse_args(argv)
 
@@ -1097,7 +1109,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                  intprim_path=args.intprim_path,
                  blas_threads=args.blas_threads if args.blas_threads > 0 else None,
                  calibration=None if args.calibration == "none" else args.calibration,
-                 rotate=not args.one_split)
+                 rotate=not args.one_split, family_seed=args.family_seed)
     print(format_report(result))
     if args.json is not None:
         args.json.write_text(json.dumps(_jsonable(result), indent=1))

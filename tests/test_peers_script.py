@@ -129,3 +129,15 @@ def test_the_scores_of_all_splits_are_pooled(peers, monkeypatch, tmp_path):
     assert "4 splits of 6 training, 4 held-out in all" in peers.format_report(
         {"skipped": {"peers": {}, "sets": {}}, "sets": [result], "checks": {},
          "settings": {"mixip_phase": []}, "elapsed_s": 0.0})
+
+
+def test_family_seed_draws_other_demonstrations(peers):
+    import numpy as np
+
+    (zero,), _ = peers.load_sets(["few"], 2, say=lambda _msg: None)
+    (again,), _ = peers.load_sets(["few"], 2, say=lambda _msg: None, family_seed=0)
+    (one,), _ = peers.load_sets(["few"], 2, say=lambda _msg: None, family_seed=1)
+    assert all(np.array_equal(a, b) for a, b in zip(zero.test, again.test, strict=True))
+    assert not any(a.shape == b.shape and np.allclose(a, b)
+                   for a, b in zip(zero.test, one.test, strict=True))
+    assert len(one.train) == len(zero.train) and len(one.test) == 2
