@@ -372,19 +372,23 @@ class MixipKnown(Method):
 
     key, label, library = "mixip-known", "mixip known", "mixip"
 
-    def __init__(self, calibration: str | None = None) -> None:
+    def __init__(self, calibration: str | None = None,
+                 params: dict[str, Any] | None = None) -> None:
         super().__init__()
         self.calibration = calibration
+        self.params = dict(params or {})
 
     def fit(self, bset: BenchSet) -> None:
         """Fit ``InteractionPrimitives(n_basis=15, calibration=..., random_state=0)``.
 
-        The seed only draws the calibration's folds.
+        With :attr:`params` (``--mixip-params``) added to those. The seed only draws the
+        calibration's folds.
         """
         self.p = bset.n_observed
         self.model = mixip.InteractionPrimitives(observed=bset.observed, n_basis=N_BASIS,
                                                  calibration=self.calibration,
-                                                 random_state=0).fit(bset.train)
+                                                 random_state=0, **self.params
+                                                 ).fit(bset.train)
         self.noise = self.model.reading_noise_
 
     def run(self, traj: np.ndarray, truth: np.ndarray, stops: Sequence[int]) -> DemoRun:
@@ -414,10 +418,12 @@ class MixipEstimated(Method):
     library = "mixip"
     estimates_phase = True
 
-    def __init__(self, estimator: str, calibration: str | None = None) -> None:
+    def __init__(self, estimator: str, calibration: str | None = None,
+                 params: dict[str, Any] | None = None) -> None:
         super().__init__()
         self.estimator = estimator
         self.calibration = calibration
+        self.params = dict(params or {})
         self.key = f"mixip-{estimator}"
         self.label = f"mixip {estimator}"
 
@@ -427,7 +433,8 @@ class MixipEstimated(Method):
         self.model = mixip.InteractionPrimitives(observed=bset.observed, n_basis=N_BASIS,
                                                  phase=self.estimator,
                                                  calibration=self.calibration,
-                                                 random_state=0).fit(bset.train)
+                                                 random_state=0, **self.params
+                                                 ).fit(bset.train)
         self.noise = self.model.reading_noise_
 
     def run(self, traj: np.ndarray, truth: np.ndarray, stops: Sequence[int]) -> DemoRun:
@@ -764,9 +771,10 @@ def _summarise(per_demo: list[dict[str, list[float]]], step_ns: list[int],
 # ---------------------------------------------------------------------------- run
 def _build_methods(modules: dict[str, Any], mixip_phase: Sequence[str],
                    intprim_noise: Sequence[float], quick: bool,
-                   calibration: str | None = None) -> list[Method]:
-    methods: list[Method] = [MixipKnown(calibration)]
-    methods += [MixipEstimated(name, calibration) for name in mixip_phase]
+                   calibration: str | None = None,
+                   mixip_params: dict[str, Any] | None = None) -> list[Method]:
+    methods: list[Method] = [MixipKnown(calibration, mixip_params)]
+    methods += [MixipEstimated(name, calibration, mixip_params) for name in mixip_phase]
     if "intprim" in modules:
         n_val = 2 if quick else 5
         methods.append(IntprimMethod(modules["intprim"], True, intprim_noise, n_val))
@@ -867,6 +875,7 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
         intprim_noise: Sequence[float] = (1.0, 4.0, 16.0),
         intprim_path: Path | str | None = None, blas_threads: int | None = 1,
         calibration: str | None = None, rotate: bool = True, family_seed: int = 0,
+        mixip_params: dict[str, Any] | None = None,
         progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the benchmark and return every number.
 
@@ -899,6 +908,10 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
     family_seed : int
         Seed of the family's generator (:func:`load_sets`; default 0). mixip's defaults
         were measured on seed 0; other seeds draw data they were not measured on.
+    mixip_params : dict, optional
+        Further keyword parameters of every mixip row's ``InteractionPrimitives`` (e.g.
+        ``{"mixture": "gmm", "mixture_params": {"n_components": 2}}``), to measure a
+        setting against the defaults and the peers in the same run.
     progress : callable, optional
         Receives progress lines (default: stderr).
 
@@ -934,7 +947,8 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
         for bset in bsets:
             grouped.setdefault(bset.name, []).append(bset)
         for name, splits in grouped.items():
-            methods = _build_methods(modules, mixip_phase, intprim_noise, quick, calibration)
+            methods = _build_methods(modules, mixip_phase, intprim_noise, quick, calibration,
+                                     mixip_params)
             say(f"[{name}] {len(splits)} split(s) of {len(splits[0].train)} training, "
                 f"{sum(len(b.test) for b in splits)} held-out in all, "
                 f"methods: {', '.join(m.label for m in methods)}")
@@ -950,7 +964,7 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
             "settings": {"n_test": n_test, "quick": quick, "mixip_phase": list(mixip_phase),
                          "intprim_noise": list(intprim_noise), "blas_threads": blas_threads,
                          "calibration": calibration, "rotate": rotate and not quick,
-                         "family_seed": family_seed,
+                         "family_seed": family_seed, "mixip_params": dict(mixip_params or {}),
                          "n_basis": N_BASIS, "machine": platform.machine(),
                          "versions": versions},
             "elapsed_s": time.perf_counter() - t_start}
@@ -1056,6 +1070,18 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
+def _json_object(text: str) -> dict[str, Any]:
+    """``--mixip-params``: a JSON object, else an error naming what was given."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"not JSON ({exc.msg}): {text!r}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"a JSON object of parameters is expected, got "
+                                         f"{text!r}")
+    return value
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line entry point.
 
@@ -1097,6 +1123,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--family-seed", type=int, default=0,
                         help="seed of the benchmark family's generator (default 0, the "
                              "seed mixip's defaults were measured on)")
+    parser.add_argument("--mixip-params", type=_json_object, default=None,
+                        help="JSON object of further InteractionPrimitives parameters for "
+                             "every mixip row, e.g. '{\"mixture\": \"gmm\"}'")
     parser.add_argument("--json", type=Path, default=None, help="write every number here")
     args = parser.parse_args(argv)
 
@@ -1109,7 +1138,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                  intprim_path=args.intprim_path,
                  blas_threads=args.blas_threads if args.blas_threads > 0 else None,
                  calibration=None if args.calibration == "none" else args.calibration,
-                 rotate=not args.one_split, family_seed=args.family_seed)
+                 rotate=not args.one_split, family_seed=args.family_seed,
+                 mixip_params=args.mixip_params)
     print(format_report(result))
     if args.json is not None:
         args.json.write_text(json.dumps(_jsonable(result), indent=1))

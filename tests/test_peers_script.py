@@ -141,3 +141,26 @@ def test_family_seed_draws_other_demonstrations(peers):
     assert not any(a.shape == b.shape and np.allclose(a, b)
                    for a, b in zip(zero.test, one.test, strict=True))
     assert len(one.train) == len(zero.train) and len(one.test) == 2
+
+
+def test_mixip_params_reach_every_mixip_row(peers):
+    (bset,), _ = peers.load_sets(["few"], 1, say=lambda _msg: None)
+    methods = peers._build_methods({}, ["bip"], (1.0,), True,
+                                   mixip_params={"noise_correlation": 0.0,
+                                                 "observation_noise": 1e-3})
+    mixip_rows = [m for m in methods if m.library == "mixip"]
+    assert [m.key for m in mixip_rows] == ["mixip-known", "mixip-bip"]
+    for method in mixip_rows:
+        method.fit(bset)
+        assert method.model.noise_correlation_ == 0.0
+        assert method.model.observation_noise_ == 1e-3
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[1, 2]", "a JSON object of parameters is expected"),
+    ("{mixture: gmm}", "not JSON"),
+])
+def test_mixip_params_must_be_a_json_object(peers, capsys, text, message):
+    with pytest.raises(SystemExit):
+        peers.main(["--mixip-params", text])
+    assert message in capsys.readouterr().err
