@@ -64,6 +64,7 @@ import argparse
 import contextlib
 import importlib
 import importlib.metadata
+import inspect
 import json
 import math
 import platform
@@ -769,6 +770,32 @@ def _summarise(per_demo: list[dict[str, list[float]]], step_ns: list[int],
 
 
 # ---------------------------------------------------------------------------- run
+#: ``InteractionPrimitives`` parameters the mixip rows set themselves
+ROW_PARAMS = ("observed", "n_basis", "phase", "calibration", "random_state")
+
+
+def check_mixip_params(params: dict[str, Any] | None) -> dict[str, Any]:
+    """``params`` as a dict of ``InteractionPrimitives`` parameters the rows leave free.
+
+    Raises
+    ------
+    ValueError
+        Naming a parameter ``InteractionPrimitives`` does not take, or one of
+        :data:`ROW_PARAMS` (the script's own options set those).
+    """
+    params = dict(params or {})
+    known = set(inspect.signature(mixip.InteractionPrimitives).parameters)
+    unknown = sorted(set(params) - known)
+    if unknown:
+        raise ValueError(f"mixip parameters {unknown} are not InteractionPrimitives "
+                         f"parameters; choose from {sorted(known - set(ROW_PARAMS))}")
+    fixed = sorted(set(params) & set(ROW_PARAMS))
+    if fixed:
+        raise ValueError(f"mixip parameters {fixed} are set by the rows themselves "
+                         f"(--mixip-phase, --calibration; n_basis is {N_BASIS})")
+    return params
+
+
 def _build_methods(modules: dict[str, Any], mixip_phase: Sequence[str],
                    intprim_noise: Sequence[float], quick: bool,
                    calibration: str | None = None,
@@ -911,7 +938,8 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
     mixip_params : dict, optional
         Further keyword parameters of every mixip row's ``InteractionPrimitives`` (e.g.
         ``{"mixture": "gmm", "mixture_params": {"n_components": 2}}``), to measure a
-        setting against the defaults and the peers in the same run.
+        setting against the defaults and the peers in the same run; checked by
+        :func:`check_mixip_params` (``ValueError``) before anything runs.
     progress : callable, optional
         Receives progress lines (default: stderr).
 
@@ -925,6 +953,7 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
     """
     say = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
     t_start = time.perf_counter()
+    mixip_params = check_mixip_params(mixip_params)
     if quick:
         n_test = min(n_test, 3)
         sets = list(sets)[:2] if sets is not None else list(QUICK_SETS)
@@ -964,7 +993,7 @@ def run(sets: Sequence[str] | None = None, n_test: int = 20, quick: bool = False
             "settings": {"n_test": n_test, "quick": quick, "mixip_phase": list(mixip_phase),
                          "intprim_noise": list(intprim_noise), "blas_threads": blas_threads,
                          "calibration": calibration, "rotate": rotate and not quick,
-                         "family_seed": family_seed, "mixip_params": dict(mixip_params or {}),
+                         "family_seed": family_seed, "mixip_params": mixip_params,
                          "n_basis": N_BASIS, "machine": platform.machine(),
                          "versions": versions},
             "elapsed_s": time.perf_counter() - t_start}
@@ -1071,7 +1100,7 @@ def _jsonable(obj: Any) -> Any:
 
 
 def _json_object(text: str) -> dict[str, Any]:
-    """``--mixip-params``: a JSON object, else an error naming what was given."""
+    """``--mixip-params``: a JSON object of parameters :func:`check_mixip_params` admits."""
     try:
         value = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -1079,7 +1108,10 @@ def _json_object(text: str) -> dict[str, Any]:
     if not isinstance(value, dict):
         raise argparse.ArgumentTypeError(f"a JSON object of parameters is expected, got "
                                          f"{text!r}")
-    return value
+    try:
+        return check_mixip_params(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

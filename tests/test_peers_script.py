@@ -159,8 +159,16 @@ def test_mixip_params_reach_every_mixip_row(peers):
 @pytest.mark.parametrize("text, message", [
     ("[1, 2]", "a JSON object of parameters is expected"),
     ("{mixture: gmm}", "not JSON"),
+    ('{"mixtur": "gmm"}', "['mixtur'] are not InteractionPrimitives parameters"),
+    ('{"n_basis": 20}', "['n_basis'] are set by the rows themselves"),
 ])
 def test_mixip_params_must_be_a_json_object(peers, capsys, text, message):
     with pytest.raises(SystemExit):
         peers.main(["--mixip-params", text])
     assert message in capsys.readouterr().err
+
+
+def test_run_refuses_parameters_the_rows_set(peers):
+    with pytest.raises(ValueError, match=r"\['phase'\] are set by the rows themselves"):
+        peers.run(["few"], quick=True, mixip_params={"phase": "bip"},
+                  progress=lambda _msg: None)
