@@ -8,10 +8,11 @@ This script measures, interleaved in one process (rounds of each, median over ro
 - ``step``: ``session.step`` (validation, phase, whitened conditioning, the command with its
   covariance, monitors);
 - ``floor``: the least a known-phase step must do, written as one function with none of
-  the session's glue: the basis row, the whitening of the reading against the previous
-  one, one reading's conditioning of the 90 observed weights through LAPACK/BLAS directly
-  (the same calls as :meth:`mixip.gaussian.BlockPosterior.condition_reading`), and the
-  command's mean only (no covariance, no validation, no pipeline).
+  the session's glue: the basis row, the whitening of the reading against the ones
+  before it (:func:`mixip.noise.whiten_step`), one reading's conditioning of the 90
+  observed weights through LAPACK/BLAS directly (the same calls as
+  :meth:`mixip.gaussian.BlockPosterior.condition_reading`), and the command's mean only
+  (no covariance, no validation, no pipeline).
 
 The ratio ``dense / floor`` bounds what any step written with numpy calls can reach here: the
 floor's cost is numpy's and f2py's per-call overhead far more than arithmetic.
@@ -22,7 +23,6 @@ floor's cost is numpy's and f2py's per-call overhead far more than arithmetic.
 from __future__ import annotations
 
 import argparse
-import math
 import time
 from collections.abc import Sequence
 
@@ -31,6 +31,7 @@ import numpy as np
 import mixip
 from mixip.bench import _dense_h, dense_kalman_update
 from mixip.datasets import synthetic_handover
+from mixip.noise import whiten_step
 
 
 def _floor_step(model: mixip.InteractionPrimitives):
@@ -46,18 +47,16 @@ def _floor_step(model: mixip.InteractionPrimitives):
     gain, offset, _ = model._regression._point_form(n)
     gain, offset = gain[0], offset[0]
     rho, alpha = float(model.noise_correlation_), float(model.observation_noise_)
-    root = math.sqrt(1.0 - rho * rho)
+    white = float(model.noise_white_fraction_)
     state: dict = {}
 
     def reset() -> None:
-        state.update(mean=prior.means[0], cov=prior.covs[0], previous=None)
+        state.update(mean=prior.means[0], cov=prior.covs[0], whitening=None)
 
     def step(reading: np.ndarray, phase: float) -> np.ndarray:
-        row = phi = basis.row(phase)
-        z = reading
-        previous, state["previous"] = state["previous"], (row, reading)
-        if previous is not None and rho:
-            phi, z = (phi - rho * previous[0]) / root, (reading - rho * previous[1]) / root
+        row = basis.row(phase)
+        phi, z, _, state["whitening"] = whiten_step(row, reading, state["whitening"], rho,
+                                                    white)
         mean, cov = state["mean"], state["cov"]
         cross = phi @ cov.reshape(p, n, m)
         innov = cross.reshape(p, p, n).dot(phi)

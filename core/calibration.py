@@ -166,7 +166,8 @@ def cross_validated_calibration(model: InteractionPrimitives, demos: Demonstrati
     params = {**model.get_params(), "calibration": None, "n_jobs": None,
               "mixture": model.backends_["mixture"][1], "mixture_params": None,
               "observation_noise": model.observation_noise_,
-              "noise_correlation": model.noise_correlation_}
+              "noise_correlation": model.noise_correlation_,
+              "noise_white_fraction": model.noise_white_fraction_}
     # every fold's seed is drawn before any fold runs: the result is the same whatever
     # runs the folds (serially, on joblib workers or on a Dask cluster) and in any order
     seeds = np.random.SeedSequence(int(rng.integers(2**63))).spawn(folds)

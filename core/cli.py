@@ -89,6 +89,9 @@ def _parser() -> argparse.ArgumentParser:
     f.add_argument("--noise-correlation", type=float, default=None, metavar="RHO",
                    help="AR(1) correlation of the reading noise (default: chosen from the "
                         "data)")
+    f.add_argument("--noise-white-fraction", type=float, default=None, metavar="KAPPA",
+                   help="white share of the reading noise's variance, in [0, 1] (default: "
+                        "chosen from the data)")
     f.add_argument("--random-state", type=int, default=None, metavar="SEED",
                    help="seed of the fit's random choices (folds, mixture starts)")
     f.add_argument("--trim-rest", type=float, default=None, metavar="TOL",
@@ -281,6 +284,7 @@ def _fit(args: argparse.Namespace, out: Callable[[str], None]) -> int:
                                   strategy=args.strategy,
                                   observation_noise=args.observation_noise,
                                   noise_correlation=args.noise_correlation,
+                                  noise_white_fraction=args.noise_white_fraction,
                                   calibration=args.calibration,
                                   random_state=args.random_state, **params)
     t0 = time.perf_counter()

@@ -200,6 +200,8 @@ class FittedModel:
         The model's ``random_state`` (seed for estimators that draw).
     ridge : float
         The weight fit's relative ridge (:func:`mixip.fitting.fit_weights`).
+    noise_white_fraction : float
+        The white share ``kappa`` of the reading noise's variance (:mod:`mixip.noise`).
     """
 
     basis: Basis
@@ -215,6 +217,7 @@ class FittedModel:
     dof_names: tuple[str, ...]
     random_state: Any = None
     ridge: float = 1e-6
+    noise_white_fraction: float = 0.0
 
     @property
     def n_observed_dofs(self) -> int:

@@ -22,7 +22,14 @@ from .gaussian import (
     trajectory_moments,
 )
 from .interfaces import FittedModel, Link, WeightMixture
-from .noise import CORRELATION_GRID, check_correlation, whiten
+from .noise import (
+    CORRELATION_GRID,
+    WHITE_FRACTION_GRID,
+    WhiteningState,
+    check_correlation,
+    check_white_fraction,
+    whiten_with_state,
+)
 from .prediction import Prediction
 from .registry import default_registries
 from .regularisation import (
@@ -76,6 +83,11 @@ class InteractionPrimitives:
         noise. ``None``: chosen with the noise scale by cross-validated prediction error;
         the value in use is ``noise_correlation_``. Readings given to :meth:`condition`,
         :meth:`predict` and a session are taken to be consecutive.
+    noise_white_fraction : float, optional
+        The share ``kappa`` in ``[0, 1]`` of the noise variance that is white, the rest
+        being the autoregression of ``noise_correlation`` (:mod:`mixip.noise`); 0 is a
+        plain autoregression. ``None``: chosen with the correlation and the noise scale by
+        cross-validated prediction error; the value in use is ``noise_white_fraction_``.
     ridge : float
         Relative ridge of the weight fit (:func:`mixip.fitting.fit_weights`).
     prediction : {"soft", "hard"}
@@ -115,6 +127,8 @@ class InteractionPrimitives:
         The ``alpha`` in use.
     noise_correlation_ : float
         The ``rho`` in use.
+    noise_white_fraction_ : float
+        The ``kappa`` in use.
     residual_var_ : ndarray, shape (n_dofs,)
         Mean squared residual of the weight fit per DOF.
     reading_noise_ : ndarray, shape (Q,)
@@ -153,7 +167,8 @@ class InteractionPrimitives:
     def __init__(self, observed: str | None = None, *, basis: Any = "gaussian",
                  n_basis: int = 15, mixture: Any = "gaussian", phase: Any = "known",
                  strategy: Any = "one-to-all", observation_noise: float | None = None,
-                 noise_correlation: float | None = None, ridge: float = 1e-6,
+                 noise_correlation: float | None = None,
+                 noise_white_fraction: float | None = None, ridge: float = 1e-6,
                  prediction: str = "soft",
                  basis_params: dict | None = None, mixture_params: dict | None = None,
                  phase_params: dict | None = None, strategy_params: dict | None = None,
@@ -167,6 +182,7 @@ class InteractionPrimitives:
         self.strategy = strategy
         self.observation_noise = observation_noise
         self.noise_correlation = noise_correlation
+        self.noise_white_fraction = noise_white_fraction
         self.ridge = ridge
         self.prediction = prediction
         self.basis_params = basis_params
@@ -188,9 +204,9 @@ class InteractionPrimitives:
         """The constructor parameters (scikit-learn convention)."""
         return {name: getattr(self, name) for name in (
             "observed", "basis", "n_basis", "mixture", "phase", "strategy",
-            "observation_noise", "noise_correlation", "ridge", "prediction", "basis_params",
-            "mixture_params", "phase_params", "strategy_params", "calibration", "random_state",
-            "n_jobs")}
+            "observation_noise", "noise_correlation", "noise_white_fraction", "ridge",
+            "prediction", "basis_params", "mixture_params", "phase_params", "strategy_params",
+            "calibration", "random_state", "n_jobs")}
 
     def _resolve(self) -> dict[str, Any]:
         """Validate the parameters and build the backends (``{kind: (name, object)}``)."""
@@ -200,6 +216,8 @@ class InteractionPrimitives:
             check_positive_float(self.observation_noise, "observation_noise")
         if self.noise_correlation is not None:
             check_correlation(self.noise_correlation)
+        if self.noise_white_fraction is not None:
+            check_white_fraction(self.noise_white_fraction)
         if self.prediction not in _PREDICTIONS:
             raise ValueError(f"prediction must be 'soft' or 'hard', got {self.prediction!r}")
         check_calibration(self.calibration)
@@ -276,8 +294,8 @@ class InteractionPrimitives:
         wfit = fit_weights(demos, basis, ridge=self.ridge)
         rng = as_generator(self.random_state)
         stage("the covariance floor and the observation noise (cross-validated)")
-        built["mixture"], alpha, rho = self._regularise(built["mixture"], basis, wfit, demos,
-                                                        labels_arr, rng)
+        built["mixture"], alpha, (rho, white) = self._regularise(
+            built["mixture"], basis, wfit, demos, labels_arr, rng)
         stage(f"the weight distribution ({built['mixture'][0] or 'custom'})")
         if is_single_link(links):
             link_mixtures = [built["mixture"][1].fit(wfit.weights, labels=labels_arr, rng=rng)]
@@ -290,7 +308,7 @@ class InteractionPrimitives:
         self.supervised_ = labels_arr is not None
         if alpha is not None:
             self.observation_noise_ = alpha
-        self.noise_correlation_ = rho
+        self.noise_correlation_, self.noise_white_fraction_ = rho, white
         self._build_fitted()
         if self.calibration == "cv":
             stage("the band's calibration (5 folds)")
@@ -305,10 +323,10 @@ class InteractionPrimitives:
         distribution is estimated again from all of them (for one Gaussian the mean and
         covariance of eq. 3.8-3.10; a mixture is fitted again with the model's
         ``random_state``). The regularisation chosen at :meth:`fit` is kept: the covariance
-        floor, the noise scale (so ``alpha`` follows the pooled fit residual) and the noise
-        correlation; fit again to choose them anew. The result equals :meth:`fit` on all
-        the demonstrations with those three given (``covariance_floor``,
-        ``observation_noise``, ``noise_correlation``).
+        floor, the noise scale (so ``alpha`` follows the pooled fit residual), the noise
+        correlation and white fraction; fit again to choose them anew. The result equals
+        :meth:`fit` on all the demonstrations with those given (``covariance_floor``,
+        ``observation_noise``, ``noise_correlation``, ``noise_white_fraction``).
 
         Parameters
         ----------
@@ -363,12 +381,14 @@ class InteractionPrimitives:
         else:
             mixtures = fit_links(estimator, weights, self.agents_, self.links_,
                                  self.basis_.n_basis, None, rng)
-        rho, scale, tolerance = self.noise_correlation_, self.noise_scale_, self.rest_tolerance_
+        rho, white = self.noise_correlation_, self.noise_white_fraction_
+        scale, tolerance = self.noise_scale_, self.rest_tolerance_
         self._set_fitted(self.agents_, self.backends_, self.links_, weights, residual,
                          mixtures, lengths)
         if self.observation_noise is None:
             self.observation_noise_ = scale * float(np.mean(residual[self.observed_dofs_]))
-        self.noise_correlation_, self.rest_tolerance_ = rho, tolerance
+        self.noise_correlation_, self.noise_white_fraction_ = rho, white
+        self.rest_tolerance_ = tolerance
         self.supervised_ = False
         self._build_fitted()
         return self
@@ -376,11 +396,12 @@ class InteractionPrimitives:
     def _regularise(self, mixture: tuple[str, Any], basis: Any, wfit: WeightFit,
                     demos: DemonstrationSet, labels: np.ndarray | None,
                     rng: np.random.Generator
-                    ) -> tuple[tuple[str, Any], float | None, float]:
+                    ) -> tuple[tuple[str, Any], float | None, tuple[float, float]]:
         """Choose the covariance floor and the observation noise from the data.
 
         The estimator's ``covariance_floor="cv"`` (the default) and the model's
-        ``observation_noise=None`` and ``noise_correlation=None`` are chosen together by
+        ``observation_noise=None``, ``noise_correlation=None`` and
+        ``noise_white_fraction=None`` are chosen together by
         :func:`mixip.regularisation.cross_validated_regularisation`, for the observed agent
         against all controlled agents, within each task label or, for an unsupervised
         mixture, within the components of a provisional fit with
@@ -393,8 +414,8 @@ class InteractionPrimitives:
             The estimator, rebuilt with the chosen floor when it was ``"cv"``.
         alpha : float or None
             The chosen observation noise variance; ``None`` when it was given.
-        rho : float
-            The noise correlation, chosen or given.
+        (rho, kappa) : (float, float)
+            The noise correlation and white fraction, chosen or given.
         """
         name, estimator = mixture
         params_of = getattr(estimator, "params", None)
@@ -425,6 +446,8 @@ class InteractionPrimitives:
             noise_scales=NOISE_SCALE_GRID if self.observation_noise is None else (1.0,),
             correlations=(CORRELATION_GRID if self.noise_correlation is None
                           else (float(self.noise_correlation),)),
+            white_fractions=(WHITE_FRACTION_GRID if self.noise_white_fraction is None
+                             else (float(self.noise_white_fraction),)),
             groups=groups)
         self.regularisation_ = choice
         self.noise_scale_ = choice.noise_scale
@@ -432,7 +455,7 @@ class InteractionPrimitives:
         if floor == "cv":
             mixture = (name, type(estimator)(**{**params, "covariance_floor": choice.floor}))
         alpha = None if self.observation_noise is not None else residual * choice.noise_scale
-        return mixture, alpha, choice.correlation
+        return mixture, alpha, (choice.correlation, choice.white_fraction)
 
     def _set_fitted(self, agents: tuple[Agent, ...], built: dict[str, Any], links: list[Link],
                     weights: np.ndarray, residual_var: np.ndarray,
@@ -450,6 +473,8 @@ class InteractionPrimitives:
         self.residual_var_ = residual_var
         self.noise_correlation_ = (0.0 if self.noise_correlation is None
                                    else float(self.noise_correlation))
+        self.noise_white_fraction_ = (0.0 if self.noise_white_fraction is None
+                                      else float(self.noise_white_fraction))
         self.lengths_ = None if lengths is None else np.asarray(lengths, dtype=np.int64)
         self.rest_tolerance_: float | None = None
         self.supervised_: bool | None = None
@@ -481,7 +506,8 @@ class InteractionPrimitives:
             basis=self.basis_, observed_prior=self.observed_prior_,
             observation_noise=float(self.observation_noise_),
             noise_scale=float(getattr(self, "noise_scale_", 1.0)),
-            noise_correlation=float(self.noise_correlation_), lengths=self.lengths_,
+            noise_correlation=float(self.noise_correlation_),
+            noise_white_fraction=float(self.noise_white_fraction_), lengths=self.lengths_,
             observed_weights=self.weights_[:, self._obs_idx], regression=self._regression,
             observed_dofs=self.observed_dofs_, controlled_dofs=self.controlled_dofs_,
             dof_names=tuple(self.dof_names_), random_state=self.random_state,
@@ -592,7 +618,9 @@ class InteractionPrimitives:
         """
         return self._condition(observed_rows, phases)[0]
 
-    def _condition(self, observed_rows: Any, phases: Any) -> tuple[BlockPosterior, np.ndarray]:
+    def _condition(self, observed_rows: Any, phases: Any
+                   ) -> tuple[BlockPosterior, np.ndarray, WhiteningState | None]:
+        """:meth:`condition`, the readings' phases and the noise filter after them."""
         self._check_fitted("condition")
         rows = self._observed(observed_rows)
         tracker = self.backends_["phase"][1].start(self.fitted_)
@@ -600,9 +628,10 @@ class InteractionPrimitives:
         if ph.shape != (rows.shape[0],):
             raise ValueError(f"expected {rows.shape[0]} phases (one per observed row), "
                              f"got {ph.shape[0]}")
-        phis, white, log_jacobian = whiten(self.basis_(ph), rows, self.noise_correlation_)
+        phis, white, log_jacobian, state = whiten_with_state(
+            self.basis_(ph), rows, self.noise_correlation_, self.noise_white_fraction_)
         posterior = self.observed_prior_.condition_batch(phis, white, self.observation_noise_)
-        return posterior.shifted(log_jacobian), ph
+        return posterior.shifted(log_jacobian), ph, state
 
     def predict(self, observed_rows: Any, phases: Any = None, at: Any = None) -> Prediction:
         """Predict the controlled agents from a partial observation of the observed agent.
@@ -621,7 +650,7 @@ class InteractionPrimitives:
         Prediction
         """
         self._check_fitted("predict")
-        posterior, ph = self._condition(observed_rows, phases)
+        posterior, ph, _ = self._condition(observed_rows, phases)
         last = float(ph[-1]) if ph.size else float("nan")
         return self.predict_from(posterior, at, phase=last)
 

@@ -11,7 +11,8 @@ calibrated model ``calibration_phases``, ``calibration_scales`` and (files writt
 they exist) ``calibration_noise_scales``; ``lengths`` holds the
 training demonstrations' numbers of readings.
 The metadata holds the agents, the backends (registered name and full parameters), the
-scalar settings, ``observation_noise_``, ``noise_correlation_``, ``rest_tolerance_`` and (optional)
+scalar settings, ``observation_noise_``, ``noise_correlation_``, ``noise_white_fraction_``,
+``rest_tolerance_`` and (optional)
 ``constructor_params``: the ``*_params`` and ``random_state`` as given, so a loaded
 model's ``get_params()`` equals the saved one's. Loading uses
 ``numpy.load(allow_pickle=False)`` and checks every array's dtype, shape and finiteness.
@@ -33,7 +34,7 @@ from .calibration import Calibration, check_calibration
 from .errors import ModelFileError, UnknownPluginError
 from .gaussian import LowRank
 from .interfaces import Link, WeightMixture
-from .noise import check_correlation
+from .noise import check_correlation, check_white_fraction
 from .validation import check_int, check_positive_float
 
 if TYPE_CHECKING:
@@ -142,6 +143,8 @@ def save_model(model: InteractionPrimitives, path: str | Path, *,
         "observation_noise_": model.observation_noise_,
         "noise_correlation": model.noise_correlation,
         "noise_correlation_": model.noise_correlation_,
+        "noise_white_fraction": model.noise_white_fraction,
+        "noise_white_fraction_": model.noise_white_fraction_,
         "rest_tolerance_": model.rest_tolerance_,
         "supervised_": model.supervised_,
         "ridge": model.ridge,
@@ -395,6 +398,8 @@ def load_model(path: str | Path) -> InteractionPrimitives:
                 noise, "observation_noise"),
             noise_correlation=None if meta.get("noise_correlation") is None
             else check_correlation(meta["noise_correlation"]),
+            noise_white_fraction=None if meta.get("noise_white_fraction") is None
+            else check_white_fraction(meta["noise_white_fraction"]),
             ridge=check_positive_float(meta["ridge"], "ridge", allow_zero=True),
             prediction=meta["prediction"],
             basis_params=ctor["basis_params"], mixture_params=ctor["mixture_params"],
@@ -405,6 +410,9 @@ def load_model(path: str | Path) -> InteractionPrimitives:
         alpha = check_positive_float(meta["observation_noise_"], "observation_noise_")
         # files written before the noise correlation existed used white noise
         rho = check_correlation(meta.get("noise_correlation_", 0.0), "noise_correlation_")
+        # and before its white part existed, a plain autoregression
+        white = check_white_fraction(meta.get("noise_white_fraction_", 0.0),
+                                     "noise_white_fraction_")
         tolerance = meta.get("rest_tolerance_")     # absent in older files: untrimmed
         if tolerance is not None:
             tolerance = check_positive_float(tolerance, "rest_tolerance_", allow_zero=True)
@@ -427,6 +435,7 @@ def load_model(path: str | Path) -> InteractionPrimitives:
         raise ModelFileError(f"'{path}' is corrupted: {type(exc).__name__}: {exc}") from exc
     model.observation_noise_ = alpha  # the value the saved model used, exactly
     model.noise_correlation_ = rho
+    model.noise_white_fraction_ = white
     model.rest_tolerance_ = tolerance
     supervised = meta.get("supervised_")             # absent in older files: unknown
     model.supervised_ = None if supervised is None else bool(supervised)

@@ -28,7 +28,7 @@ import numpy as np
 
 from .gaussian import BlockPosterior, lapack_routines
 from .interfaces import PhaseEstimate
-from .noise import whiten_step
+from .noise import WhiteningState, whiten_step
 from .validation import check_int, check_positive_float
 
 if TYPE_CHECKING:
@@ -357,7 +357,8 @@ class Condition(_Handler):
     """Condition the observed weights on the reading (eq. 3.17-3.19, block sparse).
 
     With correlated noise (``model.noise_correlation_ > 0``) the reading is whitened
-    against the previous accepted one first (:func:`mixip.noise.whiten_step`).
+    against the accepted ones before it first (:func:`mixip.noise.whiten_step`, the
+    session's ``whitening`` state).
 
     A phase estimator that filters the weights jointly with the phase hands over its own
     posterior (``PhaseEstimate.posterior``); it is adopted as it is, since it accounts for
@@ -371,10 +372,10 @@ class Condition(_Handler):
         s = self.session
         ctx.basis_row = s.basis_row(ctx.estimate.phase)
         own = ctx.estimate.posterior
-        previous, s.previous_reading = s.previous_reading, (ctx.basis_row, ctx.z)
+        phi, z, log_jacobian, s.whitening = whiten_step(
+            ctx.basis_row, ctx.z, s.whitening, s.model.noise_correlation_,
+            s.model.noise_white_fraction_)
         if own is None:
-            phi, z, log_jacobian = whiten_step(ctx.basis_row, ctx.z, previous,
-                                               s.model.noise_correlation_)
             s.posterior = s.posterior.condition_reading(
                 phi, z, s.model.observation_noise_).shifted(log_jacobian)
             return
@@ -471,8 +472,9 @@ class Session:
         The model's prior over the observed weights.
     posterior : BlockPosterior
         The current posterior (prior conditioned on every accepted reading).
-    previous_reading : (ndarray, ndarray) or None
-        Basis row and reading of the last accepted reading (whitening correlated noise).
+    whitening : WhiteningState or None
+        The noise filter after the accepted readings, to whiten correlated noise
+        (:mod:`mixip.noise`); ``None`` before the first.
     halted : bool
     reason : str or None
     readings : list of ndarray, shape (P,)
@@ -550,7 +552,7 @@ class Session:
         self.posterior = self.prior
         self._means_cache: tuple[Any, np.ndarray] | None = None
         self._through: tuple[np.ndarray, np.ndarray] | None = None  # affine, A affine
-        self.previous_reading: tuple[np.ndarray, np.ndarray] | None = None
+        self.whitening: WhiteningState | None = None
         self.halted = False
         self.reason: str | None = None
         self.last_t: float | None = None
@@ -759,12 +761,10 @@ class Session:
 
     def _start_from(self, observed_rows: Any, phases: Any) -> None:
         self.reset()
-        posterior, ph = self.model._condition(observed_rows, phases)
+        posterior, ph, self.whitening = self.model._condition(observed_rows, phases)
         self.posterior = posterior
         if ph.size:
             rows = np.atleast_2d(observed_rows)
-            self.previous_reading = (self.model.basis_(ph[-1:])[0],
-                                     np.asarray(rows[-1], dtype=float))
             self.tracker.batch(rows, ph)
             self.last_estimate = PhaseEstimate(float(ph[-1]), 0.0)
 

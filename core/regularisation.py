@@ -7,10 +7,11 @@ covariance ``S`` (eq. 3.7) is singular. mixip regularises it with a relative dia
 
 (:func:`regularised_covariance`), and conditions with the observation noise
 ``alpha = c r`` (eq. 3.22), ``r`` the weight fit's mean squared residual, correlated from
-one reading to the next by ``rho`` (:mod:`mixip.noise`). By default
-(``covariance_floor="cv"``, ``observation_noise=None``, ``noise_correlation=None``)
-``lambda``, ``c`` and ``rho`` are chosen from :data:`FLOOR_GRID`, :data:`NOISE_SCALE_GRID`
-and :data:`~mixip.noise.CORRELATION_GRID` by K-fold cross-validation of the job the model
+one reading to the next by ``rho`` with a white share ``kappa`` (:mod:`mixip.noise`). By
+default (``covariance_floor="cv"``, ``observation_noise=None``, ``noise_correlation=None``,
+``noise_white_fraction=None``) ``lambda``, ``c``, ``rho`` and ``kappa`` are chosen from
+:data:`FLOOR_GRID`, :data:`NOISE_SCALE_GRID`, :data:`~mixip.noise.CORRELATION_GRID` and
+:data:`~mixip.noise.WHITE_FRACTION_GRID` by K-fold cross-validation of the job the model
 is for, repeated over :data:`CV_REPEATS` assignments of the folds: every held-out
 demonstration is observed up to 30, 50 and 80 % of its length at
 its true phases, the controlled agents' remaining readings are predicted by exact
@@ -37,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from .noise import CORRELATION_GRID, whiten
+from .noise import CORRELATION_GRID, WHITE_FRACTION_GRID, whiten
 from .validation import check_positive_float
 
 __all__ = ["FLOOR_GRID", "NOISE_SCALE_GRID", "FRACTIONS", "FALLBACK_FLOOR", "TIE",
@@ -161,7 +162,9 @@ class RegularisationChoice:
         The multiplier of the fit residual used as the observation noise ``alpha``.
     correlation : float
         The correlation ``rho`` of consecutive readings' noise (:mod:`mixip.noise`).
-    floors, noise_scales, correlations : ndarray, shape (n_candidates,)
+    white_fraction : float
+        The white share ``kappa`` of the noise variance (:mod:`mixip.noise`).
+    floors, noise_scales, correlations, white_fractions : ndarray, shape (n_candidates,)
         The candidates scored.
     errors : ndarray, shape (n_candidates, len(FRACTIONS))
         Geometric mean over the held-out demonstrations of each one's mean squared error of
@@ -172,28 +175,34 @@ class RegularisationChoice:
     floor: float
     noise_scale: float
     correlation: float
+    white_fraction: float
     floors: np.ndarray
     noise_scales: np.ndarray
     correlations: np.ndarray
+    white_fractions: np.ndarray
     errors: np.ndarray
 
 
 def prefix_stats(traj: np.ndarray, basis: Any, obs_dofs: np.ndarray, ctl_dofs: np.ndarray,
-                 fractions: Sequence[float] = FRACTIONS, correlation: float = 0.0
-                 ) -> list[PrefixStats]:
+                 fractions: Sequence[float] = FRACTIONS, correlation: float = 0.0,
+                 white_fraction: float = 0.0) -> list[PrefixStats]:
     """:class:`PrefixStats` of a demonstration (shape (n_steps, D)) at each fraction.
 
-    ``correlation`` is the ``rho`` of the readings' AR(1) noise: the prefix is whitened
-    first (:func:`mixip.noise.whiten`), so the statistics are those of the whitened
-    pseudo-readings.
+    ``correlation`` and ``white_fraction`` are the ``rho`` and ``kappa`` of the readings'
+    noise: the prefix is whitened first (:func:`mixip.noise.whiten`; the whitening is
+    causal, so the longest prefix is whitened once and the others are its first rows), and
+    the statistics are those of the whitened pseudo-readings.
     """
     length = traj.shape[0]
     phi = basis(np.linspace(0.0, 1.0, length))
+    stops = [min(max(1, int(round(frac * length))), length - 1) for frac in fractions]
+    longest = max(stops)
+    w_phi, w_obs, _ = whiten(phi[:longest], traj[:longest][:, obs_dofs], correlation,
+                             white_fraction)
     out = []
-    for frac in fractions:
-        n_obs = min(max(1, int(round(frac * length))), length - 1)
+    for n_obs in stops:
         p_r = phi[n_obs:]
-        p_p, y_p, _ = whiten(phi[:n_obs], traj[:n_obs][:, obs_dofs], correlation)
+        p_p, y_p = w_phi[:n_obs], w_obs[:n_obs]
         q_p, r_p = np.linalg.qr(p_p)                 # Phi_p = Q R, so Phi_p^T Phi_p = R^T R
         z = (q_p.T @ y_p).T.ravel()
         y_r = traj[n_obs:][:, ctl_dofs]
@@ -373,6 +382,7 @@ def cross_validated_regularisation(trajectories: Sequence[np.ndarray], weights: 
                                    floors: Sequence[float] = FLOOR_GRID,
                                    noise_scales: Sequence[float] = NOISE_SCALE_GRID,
                                    correlations: Sequence[float] = CORRELATION_GRID,
+                                   white_fractions: Sequence[float] = WHITE_FRACTION_GRID,
                                    groups: np.ndarray | None = None,
                                    rng: np.random.Generator | None = None
                                    ) -> RegularisationChoice:
@@ -382,15 +392,17 @@ def cross_validated_regularisation(trajectories: Sequence[np.ndarray], weights: 
     :data:`CV_REPEATS` fold assignments: each held-out demonstration
     is observed up to 30, 50 and 80 % at its true phases and its remaining controlled
     readings are predicted by exact conditioning on the other folds' Gaussian with
-    ``alpha = scale * residual_noise`` and AR(1) noise of correlation ``rho``
-    (:func:`prefix_prediction_errors` on the whitened prefix). The search is by
-    coordinates: every pair of ``floors`` and ``noise_scales`` at ``correlations[0]``, then
-    every pair of the other ``correlations`` and ``noise_scales`` at the floor that won.
-    Each candidate is scored by its worst log error relative to the best candidate at each
-    fraction (so no fraction is given up for another, and the large errors of short
-    prefixes do not decide alone); among the candidates within :data:`TIE` (1 %) of the
-    best score the simplest (smallest correlation, then floor, then scale) wins, so
-    regularisation the held-out error cannot tell from less is not paid for in bias.
+    ``alpha = scale * residual_noise`` and noise of correlation ``rho`` and white share
+    ``kappa`` (:func:`prefix_prediction_errors` on the whitened prefix). The search is by
+    coordinates: every pair of ``floors`` and ``noise_scales`` at ``correlations[0]`` (and
+    ``white_fractions[0]``), then every ``noise_scales`` with every pair of the other
+    ``correlations`` and the ``white_fractions`` at the floor that won (with ``rho = 0``
+    only ``kappa = 0``: the noise is white either way). Each candidate is scored by its
+    worst log error relative to the best candidate at each fraction (so no fraction is
+    given up for another, and the large errors of short prefixes do not decide alone);
+    among the candidates within :data:`TIE` (1 %) of the best score the simplest (smallest
+    correlation, then white fraction, then floor, then scale) wins, so regularisation the
+    held-out error cannot tell from less is not paid for in bias.
 
     Parameters
     ----------
@@ -409,6 +421,8 @@ def cross_validated_regularisation(trajectories: Sequence[np.ndarray], weights: 
         Candidate multipliers of ``residual_noise`` (one value: kept fixed).
     correlations : sequence of float
         Candidate noise correlations in ``[0, 1)`` (one value: kept fixed).
+    white_fractions : sequence of float
+        Candidate white shares of the noise in ``[0, 1]`` (one value: kept fixed).
     groups : ndarray of int, shape (n_demos,), optional
         Task labels: each task is centred on its own mean and gets its own covariance, so
         the choice is made for the within-task covariances of a mixture. Tasks of fewer
@@ -427,29 +441,33 @@ def cross_validated_regularisation(trajectories: Sequence[np.ndarray], weights: 
 
     with threadpool_limits(1):          # small matrices: BLAS threads only contend
         return _cross_validate(trajectories, weights, basis, obs_dofs, ctl_dofs,
-                               residual_noise, floors, noise_scales, correlations, groups,
-                               rng)
+                               residual_noise, floors, noise_scales, correlations,
+                               white_fractions, groups, rng)
 
 
 def _cross_validate(trajectories: Sequence[np.ndarray], weights: np.ndarray, basis: Any,
                     obs_dofs: np.ndarray, ctl_dofs: np.ndarray, residual_noise: float,
                     floors: Sequence[float], noise_scales: Sequence[float],
-                    correlations: Sequence[float], groups: np.ndarray | None,
-                    rng: np.random.Generator | None) -> RegularisationChoice:
+                    correlations: Sequence[float], white_fractions: Sequence[float],
+                    groups: np.ndarray | None, rng: np.random.Generator | None
+                    ) -> RegularisationChoice:
     n_basis = basis.n_basis
     floors = np.asarray(floors, dtype=float)
     scales = np.asarray(noise_scales, dtype=float)
     rhos = np.asarray(correlations, dtype=float)
+    kappas = np.asarray(white_fractions, dtype=float)
+    shapes = [(float(rhos[0]), float(kappas[0]))] + [
+        (float(r), float(k)) for r in rhos[1:] for k in (kappas if r > 0.0 else kappas[:1])]
     n = weights.shape[0]
     groups = np.zeros(n, dtype=int) if groups is None else np.asarray(groups)
     labels = [lab for lab in np.unique(groups) if np.sum(groups == lab) >= _MIN_TASK]
-    if not labels or floors.size * scales.size * rhos.size == 1:
+    if not labels or floors.size * scales.size * len(shapes) == 1:
         floor = float(floors[0]) if floors.size == 1 else FALLBACK_FLOOR
         scale = float(scales[0]) if scales.size == 1 else 1.0
-        rho = float(rhos[0]) if rhos.size == 1 else 0.0
+        rho, kappa = shapes[0] if len(shapes) == 1 else (0.0, 0.0)
         nan = np.full((1, len(FRACTIONS)), np.nan)
-        return RegularisationChoice(floor, scale, rho, np.array([floor]), np.array([scale]),
-                                    np.array([rho]), nan)
+        return RegularisationChoice(floor, scale, rho, kappa, np.array([floor]),
+                                    np.array([scale]), np.array([rho]), np.array([kappa]), nan)
     n_folds = min(_MAX_FOLDS, min(int(np.sum(groups == lab)) for lab in labels))
     obs_idx = (np.asarray(obs_dofs)[:, None] * n_basis + np.arange(n_basis)).ravel()
     ctl_idx = (np.asarray(ctl_dofs)[:, None] * n_basis + np.arange(n_basis)).ravel()
@@ -471,18 +489,20 @@ def _cross_validate(trajectories: Sequence[np.ndarray], weights: np.ndarray, bas
                 splits.append((train.mean(axis=0), regularised_covariance(train, 0.0),
                                covariance_factor(train),
                                np.flatnonzero((folds == k) & (groups == lab))[:per_fold]))
-    stats_of: dict[tuple[int, float], list] = {}   # a demonstration's prefixes, per rho
+    stats_of: dict[tuple[int, float, float], list] = {}   # a demonstration's prefixes
 
-    def prefixes(i: int, rho: float) -> list:
-        if (i, rho) not in stats_of:
-            stats_of[(i, rho)] = prefix_stats(trajectories[i], basis, obs_dofs, ctl_dofs,
-                                              correlation=rho)
-        return stats_of[(i, rho)]
+    def prefixes(i: int, rho: float, kappa: float) -> list:
+        if (i, rho, kappa) not in stats_of:
+            stats_of[(i, rho, kappa)] = prefix_stats(trajectories[i], basis, obs_dofs,
+                                                     ctl_dofs, correlation=rho,
+                                                     white_fraction=kappa)
+        return stats_of[(i, rho, kappa)]
 
-    def held_out_errors(rho: float, grid_f: np.ndarray, grid_s: np.ndarray) -> np.ndarray:
+    def held_out_errors(shape: tuple[float, float], grid_f: np.ndarray, grid_s: np.ndarray
+                        ) -> np.ndarray:
         per_demo = []
         for mean, cov, factor, test in splits:
-            stats = [prefixes(int(i), rho) for i in test]
+            stats = [prefixes(int(i), *shape) for i in test]
             per_demo.append(prefix_prediction_errors(
                 mean, cov, stats, obs_idx, ctl_idx, grid_s * residual_noise, grid_f,
                 factor))
@@ -492,18 +512,19 @@ def _cross_validate(trajectories: Sequence[np.ndarray], weights: np.ndarray, bas
         return np.exp(np.mean(np.log(per_demo + tiny), axis=0))
 
     grid_f, grid_s = (a.ravel() for a in np.meshgrid(floors, scales, indexing="ij"))
-    grid_r = np.full(grid_f.size, rhos[0])
-    errors = held_out_errors(float(rhos[0]), grid_f, grid_s)
-    if rhos.size > 1:
-        floor = grid_f[_best(errors, grid_r, grid_f, grid_s)]
+    grid_r, grid_k = np.full(grid_f.size, shapes[0][0]), np.full(grid_f.size, shapes[0][1])
+    errors = held_out_errors(shapes[0], grid_f, grid_s)
+    if len(shapes) > 1:
+        floor = grid_f[_best(errors, grid_r, grid_k, grid_f, grid_s)]
         more_f, more_s = np.full(scales.size, floor), scales
-        for rho in rhos[1:]:
+        for shape in shapes[1:]:
             grid_f, grid_s = np.r_[grid_f, more_f], np.r_[grid_s, more_s]
-            grid_r = np.r_[grid_r, np.full(scales.size, rho)]
-            errors = np.vstack([errors, held_out_errors(float(rho), more_f, more_s)])
-    best = _best(errors, grid_r, grid_f, grid_s)
+            grid_r = np.r_[grid_r, np.full(scales.size, shape[0])]
+            grid_k = np.r_[grid_k, np.full(scales.size, shape[1])]
+            errors = np.vstack([errors, held_out_errors(shape, more_f, more_s)])
+    best = _best(errors, grid_r, grid_k, grid_f, grid_s)
     return RegularisationChoice(float(grid_f[best]), float(grid_s[best]), float(grid_r[best]),
-                                grid_f, grid_s, grid_r, errors)
+                                float(grid_k[best]), grid_f, grid_s, grid_r, grid_k, errors)
 
 
 def _best(errors: np.ndarray, *simplest_first: np.ndarray) -> int:

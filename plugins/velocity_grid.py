@@ -66,7 +66,7 @@ import numpy as np
 
 from mixip.gaussian import LOG_2PI, BlockPosterior, downdate, logsumexp
 from mixip.interfaces import PhaseEstimate, as_fitted
-from mixip.noise import whiten
+from mixip.noise import WhiteningState, whiten, whiten_step, whiten_with_state
 from mixip.plugins.demonstrated_prior import (
     demo_responsibilities,
     demonstrated_prior,
@@ -111,7 +111,7 @@ def _spacing(velocities: np.ndarray) -> float:
     return float(velocities[-1] - velocities[0]) / (velocities.size - 1)
 
 
-def whitened_row_gain(basis: Any, rho: float, max_step: float) -> float:
+def whitened_row_gain(basis: Any, rho: float, max_step: float, white: float = 0.0) -> float:
     """How far a whitened reading's row can exceed a basis row in squared norm (>= 1).
 
     With AR(1) noise a reading's row is ``(phi(tau_t) - rho phi(tau_t - d)) / sqrt(1 -
@@ -120,18 +120,32 @@ def whitened_row_gain(basis: Any, rho: float, max_step: float) -> float:
     (1 - rho)`` needs rows of opposite signs; consecutive rows of a smooth basis are
     close, so this takes twice the largest ratio over 401 phases and 16 steps instead
     (:meth:`WeightSubspace.of <mixip.plugins.weight_subspace.WeightSubspace.of>`'s
-    ``row_gain``). 1 for ``rho = 0``.
+    ``row_gain``). With a white share ``white = kappa > 0`` a whitened row depends on
+    every row before it (``(phi_t - rho hat phi_{t-1}) / sqrt(s_t)``, whose worst case is
+    ``(1 + rho)^2 / (1 - rho^2 (1 - kappa))``): the rows are whitened along the grid's own
+    paths instead, phases ``min(t d, 1)`` at the 16 steps ``d``, and the ratio doubled as
+    above. 1 for ``rho = 0`` or ``white = 1``.
     """
-    if rho <= 0.0:
+    if rho <= 0.0 or white >= 1.0:
         return 1.0
     tau = np.linspace(0.0, 1.0, 401)
     rows = np.asarray(basis(tau), dtype=float)
     reach = float(np.max(np.einsum("tn,tn->t", rows, rows)))
+    steps = np.linspace(0.0, max_step, 17)[1:]
+    if white > 0.0:
+        n_readings = int(math.ceil(1.0 / steps[0])) + 1
+        t = np.arange(n_readings, dtype=float)
+        paths = np.concatenate([np.asarray(basis(np.minimum(t * d, 1.0)), dtype=float)
+                                for d in steps], axis=1)               # (T, 16 N)
+        white_rows, _, _ = whiten(paths, np.zeros((n_readings, 1)), rho, white)
+        per_path = white_rows.reshape(n_readings, steps.size, -1)
+        norms = np.einsum("tkn,tkn->tk", per_path, per_path)
+        return max(1.0, 2.0 * float(np.max(norms)) / max(reach, 1e-300))
     worst = 0.0
-    for step in np.linspace(0.0, max_step, 17)[1:]:
-        white = (rows - rho * np.asarray(basis(np.maximum(tau - step, 0.0)))) \
+    for step in steps:
+        ar_rows = (rows - rho * np.asarray(basis(np.maximum(tau - step, 0.0)))) \
             / math.sqrt(1.0 - rho * rho)
-        worst = max(worst, float(np.max(np.einsum("tn,tn->t", white, white))))
+        worst = max(worst, float(np.max(np.einsum("tn,tn->t", ar_rows, ar_rows))))
     return max(1.0, 2.0 * worst / max(reach, 1e-300))
 
 
@@ -296,6 +310,7 @@ class VelocityGridTracker:
         self._p = model.n_observed_dofs
         self._alpha = float(model.observation_noise)
         self._rho = float(model.noise_correlation)
+        self._white = float(getattr(model, "noise_white_fraction", 0.0))
         self._k = start.n_components
         self.reset()
 
@@ -310,7 +325,7 @@ class VelocityGridTracker:
             np.concatenate([mu for _, mu in parts]), np.repeat(s.covs, g, axis=0),
             self.component)
         self._spacings = np.full(self._k, _spacing(s.velocities))
-        self._previous: tuple[np.ndarray, np.ndarray] | None = None
+        self._previous: WhiteningState | None = None
         self._rows: list[np.ndarray] = []
         self.n_readings = 0
         self.n_refinements = 0
@@ -346,14 +361,8 @@ class VelocityGridTracker:
         phi = self.model.basis(tau)                                     # (H, N)
         self.n_readings += 1
         self._rows.append(z)
-        w_phi, w_z, log_jacobian = phi, z, 0.0
-        if self._rho > 0.0 and self._previous is not None:              # AR(1) noise
-            scale = math.sqrt(1.0 - self._rho * self._rho)
-            prev_phi, prev_z = self._previous
-            w_phi = (phi - self._rho * prev_phi) / scale
-            w_z = (z - self._rho * prev_z) / scale
-            log_jacobian = -self._p * math.log(scale)
-        self._previous = (phi, z)
+        w_phi, w_z, log_jacobian, self._previous = whiten_step(    # correlated noise
+            phi, z, self._previous, self._rho, self._white)
         self.log_weights += self._condition(w_phi, w_z) + log_jacobian
         if self._prune is not None:
             self._drop_unlikely()
@@ -413,7 +422,7 @@ class VelocityGridTracker:
         self.means, self.covs = self.means[keep], self.covs[keep]
         self.component = self.component[keep]
         if self._previous is not None:
-            self._previous = (self._previous[0][keep], self._previous[1])
+            self._previous = self._previous._replace(phi=self._previous.phi[keep])
 
     def _drop_unlikely(self) -> None:
         keep = hypotheses_to_keep(self.log_weights, self.component, self._prune)
@@ -453,15 +462,17 @@ class VelocityGridTracker:
         new_means = np.empty_like(means)
         new_covs = np.empty((g, *self.prior.covs.shape[1:]))
         basis = self.model.basis
+        filtered = np.empty((g, basis.n_basis))          # each one's noise filter (rows)
         for j, v in enumerate(velocities):
             phis = basis(np.minimum(steps * v, 1.0))
-            w_phis, w_rows, log_jacobian = whiten(phis, rows, self._rho)
+            w_phis, w_rows, log_jacobian, state = whiten_with_state(phis, rows, self._rho,
+                                                                    self._white)
+            filtered[j] = state.phi
             post = BlockPosterior(means[j][None], self.prior.covs[c][None], np.zeros(1),
                                   self._p).condition_batch(w_phis, w_rows, self._alpha)
             new_means[j], new_covs[j] = post.means[0], post.covs[0]
             log_w[j] += post.log_weights[0] + log_jacobian
         new_means, new_covs = self._coordinates(new_means, new_covs, np.full(g, c))
-        last = basis(np.minimum((rows.shape[0] - 1) * velocities, 1.0))
         keep = self.component != c
         at = int(np.searchsorted(self.component[keep], c))        # components stay in order
         self.velocities = np.insert(self.velocities[keep], at, velocities)
@@ -470,8 +481,8 @@ class VelocityGridTracker:
         self.covs = np.insert(self.covs[keep], at, new_covs, axis=0)
         self.component = np.insert(self.component[keep], at, np.full(g, c))
         if self._previous is not None:
-            self._previous = (np.insert(self._previous[0][keep], at, last, axis=0),
-                              self._previous[1])
+            self._previous = self._previous._replace(
+                phi=np.insert(self._previous.phi[keep], at, filtered, axis=0))
         self._spacings[c] = _spacing(velocities)
         self.n_refinements += 1
 
@@ -658,7 +669,7 @@ class VelocityGrid:
         subspace = None if self.subspace is None else WeightSubspace.of(
             prior, float(model.observation_noise), model.basis, self.subspace,
             row_gain=whitened_row_gain(model.basis, float(model.noise_correlation),
-                                       start.high))
+                                       start.high, float(model.noise_white_fraction)))
         return VelocityGridTracker(model, start, self.prune, self.refine,
                                    self.share_posterior, self.retire, subspace)
 

@@ -95,7 +95,8 @@ class WeightSubspace:
         row_gain : float
             The largest squared norm of a reading's row relative to a basis row's (>= 1):
             a whitened row of AR(1) noise (:mod:`mixip.noise`) reaches ``(1 + rho) / (1 -
-            rho)`` times it.
+            rho)`` times it, one with a white share ``kappa`` ``(1 + rho)^2 / (1 - rho^2
+            (1 - kappa))``.
 
         Returns
         -------

@@ -96,6 +96,7 @@ def test_mppca_model_uses_the_low_rank_form_and_predicts_as_dense(tasks, labelle
                                                           mix.covariances)])
     dense.observation_noise_ = model.observation_noise_
     dense.noise_correlation_ = model.noise_correlation_
+    dense.noise_white_fraction_ = model.noise_white_fraction_
     dense._build_fitted()
     rows, ph = test[0][:40, :6], test.phases(0)
     a = model.predict(rows, ph[:40], at=ph)

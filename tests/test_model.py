@@ -61,9 +61,11 @@ def test_predict_equals_dense_conditioning_of_all_weights(fitted, handover):
     h = np.vstack([np.hstack([np.kron(np.eye(6), phi[None]), np.zeros((6, 6 * n))])
                    for phi in phis])
     alpha, rho = fitted.observation_noise_, fitted.noise_correlation_
+    kappa = fitted.noise_white_fraction_
     lag = np.abs(np.subtract.outer(np.arange(n_obs), np.arange(n_obs)))
-    # the readings' AR(1) noise, time-major rows: alpha rho^|i - j| per DOF
-    s = h @ sigma @ h.T + alpha * np.kron(rho ** lag, np.eye(6))
+    # the readings' noise, time-major rows: alpha (kappa [i = j] + (1 - kappa) rho^|i - j|)
+    noise = kappa * np.eye(n_obs) + (1.0 - kappa) * rho ** lag
+    s = h @ sigma @ h.T + alpha * np.kron(noise, np.eye(6))
     k = np.linalg.solve(s, h @ sigma).T
     post_mu = mu + k @ (traj[:n_obs, :6].ravel() - h @ mu)
     post_cov = sigma - k @ h @ sigma

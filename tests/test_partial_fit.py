@@ -17,7 +17,8 @@ def _refit_with_the_same_choices(model, demos, **kwargs):
         mixture_params={**(kwargs.pop("mixture_params", {}) or {}),
                         "covariance_floor": model.covariance_floor_},
         observation_noise=model.observation_noise_,
-        noise_correlation=model.noise_correlation_, **kwargs).fit(demos)
+        noise_correlation=model.noise_correlation_,
+        noise_white_fraction=model.noise_white_fraction_, **kwargs).fit(demos)
 
 
 @pytest.mark.parametrize("kwargs", [
@@ -28,9 +29,11 @@ def _refit_with_the_same_choices(model, demos, **kwargs):
 def test_partial_fit_equals_a_refit_on_all_demonstrations(demos, kwargs):
     model = mixip.InteractionPrimitives(observed="leader", n_basis=10, random_state=0,
                                         **kwargs).fit(demos.subset(range(30)))
-    chosen = (model.covariance_floor_, model.noise_scale_, model.noise_correlation_)
+    chosen = (model.covariance_floor_, model.noise_scale_, model.noise_correlation_,
+              model.noise_white_fraction_)
     assert model.partial_fit(demos.subset(range(30, 40))) is model
-    assert (model.covariance_floor_, model.noise_scale_, model.noise_correlation_) == chosen
+    assert (model.covariance_floor_, model.noise_scale_, model.noise_correlation_,
+            model.noise_white_fraction_) == chosen
     refit = _refit_with_the_same_choices(model, demos.subset(range(40)), **dict(kwargs))
     np.testing.assert_array_equal(model.weights_, refit.weights_)
     np.testing.assert_array_equal(model.lengths_, refit.lengths_)

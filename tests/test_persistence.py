@@ -503,6 +503,11 @@ def test_array_with_bad_values(saved, tmp_path, value, dtype, message):
      "ValueError: observation_noise must be a finite number > 0, got 'big'"),
     (lambda m: {**m, "prediction": "maybe"},
      "ValueError: prediction must be 'soft' or 'hard', got 'maybe'"),
+    (lambda m: {**m, "noise_white_fraction_": 1.5},
+     "ValueError: noise_white_fraction_ must be in [0, 1] (the white share of the readings' "
+     "noise variance), got 1.5"),
+    (lambda m: {**m, "noise_white_fraction": "some"},
+     "ValueError: noise_white_fraction must be a number in [0, 1], got 'some'"),
     (lambda m: {**m, "backends": {**m["backends"], "basis": {"name": 3, "params": {}}}},
      "invalid basis backend {'name': 3, 'params': {}}"),
     (lambda m: {**m, "backends": {k: v for k, v in m["backends"].items() if k != "phase"}},
@@ -513,6 +518,15 @@ def test_corrupted_metadata_values(saved, tmp_path, edit, message):
     with pytest.raises(ModelFileError, match=f"^{re.escape(f'{str(path)!r} is corrupted: ')}"
                                              f"{re.escape(message)}"):
         mixip.load_model(path)
+
+
+def test_a_file_from_before_the_white_share_reads_as_a_plain_autoregression(saved, tmp_path):
+    drop = ("noise_white_fraction", "noise_white_fraction_")
+    path = _rewrite(saved, tmp_path / "old.npz",
+                    meta=lambda m: {k: v for k, v in m.items() if k not in drop})
+    old = mixip.load_model(path)
+    assert old.noise_white_fraction_ == 0.0 and old.noise_white_fraction is None
+    assert old.fitted_.noise_white_fraction == 0.0
 
 
 def test_basis_size_not_matching_the_weights(saved, tmp_path):

@@ -202,6 +202,7 @@ def test_sessions_start_phase_estimators_with_the_fitted_view(fitted):
     assert isinstance(view, FittedModel) and as_fitted(fitted) is view
     assert view.observation_noise == fitted.observation_noise_
     assert view.noise_correlation == fitted.noise_correlation_
+    assert view.noise_white_fraction == fitted.noise_white_fraction_
     np.testing.assert_array_equal(view.observed_weights, fitted.weights_[:, fitted._obs_idx])
     assert view.n_observed_dofs == 6 and view.dof_names == tuple(fitted.dof_names_)
     with pytest.raises(ValueError, match="expected a fitted InteractionPrimitives or a "

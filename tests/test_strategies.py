@@ -79,7 +79,9 @@ def test_chained_prediction_equals_closed_form(brigade, chain):
     alpha = chain.observation_noise_
     h01 = np.hstack([h, np.zeros((h.shape[0], m))])
     lag = np.abs(np.subtract.outer(np.arange(50), np.arange(50)))
-    noise = alpha * np.kron(np.eye(2), chain.noise_correlation_ ** lag)  # AR(1), DOF-major
+    rho, kappa = chain.noise_correlation_, chain.noise_white_fraction_
+    # AR(1) plus white, DOF-major
+    noise = alpha * np.kron(np.eye(2), kappa * np.eye(50) + (1.0 - kappa) * rho ** lag)
     gain = cov01 @ h01.T @ np.linalg.inv(h01 @ cov01 @ h01.T + noise)
     post_mu = mu01 + gain @ (z - h01 @ mu01)
     post_cov = cov01 - gain @ h01 @ cov01

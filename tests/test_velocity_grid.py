@@ -40,6 +40,11 @@ def correlated(data):
     return _fit(data, observation_noise=2e-4, noise_correlation=0.8)
 
 
+@pytest.fixture(scope="module")
+def partly_white(data):
+    return _fit(data, observation_noise=2e-4, noise_correlation=0.9, noise_white_fraction=0.3)
+
+
 def _expected(tracker, model, rows):
     """Each hypothesis's exact posterior and log weight, recomputed in one batch per filter."""
     start = tracker.prior
@@ -52,7 +57,8 @@ def _expected(tracker, model, rows):
         prior_lw, prior_means = start.hypotheses(c, velocities)
         for j, v in enumerate(velocities):
             phis = fitted.basis(np.minimum(steps * v, 1.0))
-            w_phis, w_rows, jac = whiten(phis, rows, fitted.noise_correlation)
+            w_phis, w_rows, jac = whiten(phis, rows, fitted.noise_correlation,
+                                         fitted.noise_white_fraction)
             post = BlockPosterior(prior_means[j][None], start.covs[c][None], np.zeros(1),
                                   fitted.n_observed_dofs).condition_batch(
                 w_phis, w_rows, fitted.observation_noise)
@@ -62,7 +68,7 @@ def _expected(tracker, model, rows):
     return np.array(means), np.array(covs), np.array(log_w)
 
 
-@pytest.mark.parametrize("which", ["model", "correlated"])
+@pytest.mark.parametrize("which", ["model", "correlated", "partly_white"])
 def test_each_filter_is_the_exact_posterior_at_its_velocity(request, data, which):
     model = request.getfixturevalue(which)
     rows = data.trajectories[41][:60, :6]
@@ -75,7 +81,9 @@ def test_each_filter_is_the_exact_posterior_at_its_velocity(request, data, which
     np.testing.assert_allclose(tracker.log_weights, log_w, rtol=1e-10, atol=1e-7)
 
 
-def test_refined_grids_are_exact_too(data, correlated):
+@pytest.mark.parametrize("which", ["correlated", "partly_white"])
+def test_refined_grids_are_exact_too(request, data, which):
+    correlated = request.getfixturevalue(which)
     rows = data.trajectories[42][:, :6]
     tracker = VelocityGrid(n_velocities=9, prune=None).start(correlated)
     for row in rows[:150]:

@@ -184,18 +184,21 @@ def test_velocity_grid_subspace_parameter_is_checked():
     assert VelocityGrid().params()["subspace"] == 1e-6
 
 
+@pytest.mark.parametrize("kappa", [0.0, 0.3, 0.7])
 @pytest.mark.parametrize("rho", [0.5, 0.8, 0.95])
-def test_whitened_row_gain_bounds_the_whitened_rows(rho):
+def test_whitened_row_gain_bounds_the_whitened_rows(rho, kappa):
     """No whitened row of a movement at a velocity up to ``max_step`` exceeds the bound."""
     basis = GaussianBasis(12)
     reach = float(np.max(np.sum(basis(np.linspace(0, 1, 1001)) ** 2, axis=1)))
-    gain = whitened_row_gain(basis, rho, 0.05)
-    assert 1.0 <= gain <= (1 + rho) / (1 - rho)
+    gain = whitened_row_gain(basis, rho, 0.05, kappa)
+    # the worst case: (1 + rho)^2 over the least innovation variance, >= 1 - rho^2 (1 - kappa)
+    assert 1.0 <= gain <= (1 + rho) ** 2 / (1 - rho * rho * (1 - kappa))
     for v in (0.003, 0.011, 0.05):
         phis = basis(np.minimum(np.arange(int(1.3 / v)) * v, 1.0))
-        white, _, _ = whiten(phis, np.zeros((phis.shape[0], 1)), rho)
+        white, _, _ = whiten(phis, np.zeros((phis.shape[0], 1)), rho, kappa)
         assert np.max(np.sum(white ** 2, axis=1)) <= gain * reach
-    assert whitened_row_gain(basis, 0.0, 0.05) == 1.0
+    assert whitened_row_gain(basis, 0.0, 0.05, kappa) == 1.0
+    assert whitened_row_gain(basis, rho, 0.05, 1.0) == 1.0
 
 
 @pytest.mark.parametrize("name", ["velocity-grid", "bip"])

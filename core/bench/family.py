@@ -50,6 +50,7 @@ class LedoitWolfWeights:
 REGULARISERS: dict[str, dict[str, Any]] = {
     "cv floor (default)": {},
     "cv floor, white noise": {"noise_correlation": 0.0},
+    "cv floor, no white share": {"noise_white_fraction": 0.0},
     "floor 0": {"mixture_params": {"covariance_floor": 0.0}},
     "floor 1e-3": {"mixture_params": {"covariance_floor": 1e-3}},
     "floor 0.05 (old default)": {"mixture_params": {"covariance_floor": 0.05}},
