@@ -103,6 +103,8 @@ def check_white_fraction(value: object, name: str = "noise_white_fraction") -> f
 
 #: Relative change of the filter's gain below which :func:`whiten` takes it as settled.
 _SETTLED = 1e-15
+#: Readings filtered by one matrix product once the gain has settled.
+_BLOCK = 64
 
 
 def _gain(previous: float | None, rho: float, kappa: float) -> tuple[float, float, float]:
@@ -177,16 +179,19 @@ def whiten_with_state(phis: np.ndarray, readings: np.ndarray, rho: float, white:
         filtered = rho * filtered + k * innovation
         log_s += math.log(s)
         gain, t = k, t + 1
-    if t < t_steps:                          # then a constant filter, all rows at once
-        from scipy.signal import lfilter
-
+    if t < t_steps:                          # then a constant filter, a block at a time
         decay = rho * (1.0 - k)              # hat z_t = decay hat z_{t-1} + k z_t
-        rest = both[t:]
-        later, _ = lfilter([k], [1.0, -decay], rest, axis=0, zi=(decay * filtered)[None])
-        out[t] = rest[0] - rho * filtered
-        out[t + 1:] = rest[1:] - rho * later[:-1]
-        out[t:] /= math.sqrt(s)
-        filtered = later[-1]
+        powers = decay ** np.arange(_BLOCK + 1)
+        lag = np.subtract.outer(np.arange(_BLOCK), np.arange(_BLOCK))
+        spread = np.where(lag >= 0, k * powers[np.maximum(lag, 0)], 0.0)   # k decay^(i-j)
+        root = math.sqrt(s)
+        for first in range(t, t_steps, _BLOCK):
+            block = both[first:first + _BLOCK]
+            b = block.shape[0]
+            later = spread[:b, :b] @ block + np.outer(powers[1:b + 1], filtered)
+            out[first] = (block[0] - rho * filtered) / root
+            out[first + 1:first + b] = (block[1:] - rho * later[:-1]) / root
+            filtered = later[-1]
         log_s += (t_steps - t) * math.log(s)
     state = WhiteningState(t_steps, filtered[:n], filtered[n:], float(variance))
     return out[:, :n], out[:, n:], -0.5 * readings.shape[1] * log_s, state

@@ -143,12 +143,17 @@ def test_cross_validation_is_on_the_grid_and_deterministic():
     assert set(a.floors[~white]) == {white_best}
     np.testing.assert_array_equal(a.errors, b.errors)
     assert np.all(np.isfinite(a.errors)) and np.all(a.errors > 0)
-    score = np.max(np.log(a.errors / a.errors.min(axis=0)), axis=1)
-    chosen = np.flatnonzero((a.floors == a.floor) & (a.noise_scales == a.noise_scale)
-                            & (a.correlations == a.correlation)
-                            & (a.white_fractions == a.white_fraction))[0]
+    # the final choice is among the candidates at that floor, scored against each other
+    assert a.floor == white_best
+    pool = a.floors == a.floor
+    errors = a.errors[pool]
+    score = np.max(np.log(errors / errors.min(axis=0)), axis=1)
+    chosen = np.flatnonzero((a.noise_scales[pool] == a.noise_scale)
+                            & (a.correlations[pool] == a.correlation)
+                            & (a.white_fractions[pool] == a.white_fraction))[0]
     assert score[chosen] <= score.min() + np.log(1.01)
-    tied = score <= score.min() + np.log(1.01)
+    tied = np.zeros(a.floors.size, dtype=bool)
+    tied[np.flatnonzero(pool)] = score <= score.min() + np.log(1.01)
     assert a.correlation == a.correlations[tied].min()   # the simplest of the tied
     same_rho = tied & (a.correlations == a.correlation)
     assert a.white_fraction == a.white_fractions[same_rho].min()
