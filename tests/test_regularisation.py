@@ -45,14 +45,14 @@ def _problem(n_demos=12, seed=0):
 
 
 @pytest.mark.parametrize("with_factor", [False, True])
-@pytest.mark.parametrize("rho", [0.0, 0.9])
-def test_prefix_errors_equal_dense_conditioning_on_the_readings(rho, with_factor):
+@pytest.mark.parametrize(("rho", "kappa"), [(0.0, 0.0), (0.9, 0.0), (0.9, 0.3)])
+def test_prefix_errors_equal_dense_conditioning_on_the_readings(rho, kappa, with_factor):
     """The pseudo-readings of the prefix give exactly the error of conditioning on it.
 
-    With AR(1) noise the dense reference conditions on the raw readings with the noise
-    covariance ``alpha rho^|i - j|`` per DOF. With the covariance's factor (10
-    demonstrations, 36 pseudo-readings) the systems are solved in the demonstrations'
-    coordinates.
+    With correlated noise the dense reference conditions on the raw readings with the noise
+    covariance ``alpha (kappa [i = j] + (1 - kappa) rho^|i - j|)`` per DOF. With the
+    covariance's factor (10 demonstrations, 36 pseudo-readings) the systems are solved in
+    the demonstrations' coordinates.
     """
     train, basis, wfit, obs_dofs, ctl_dofs = _problem()
     w, n_b = wfit.weights, basis.n_basis
@@ -60,8 +60,8 @@ def test_prefix_errors_equal_dense_conditioning_on_the_readings(rho, with_factor
     ctl = np.arange(6 * n_b, 12 * n_b)
     mean, cov = w[2:].mean(0), regularised_covariance(w[2:], 0.0)
     alphas, floors = np.array([1e-3, 4e-3]), np.array([0.0, 0.01])
-    stats = [prefix_stats(train[i], basis, obs_dofs, ctl_dofs, correlation=rho)
-             for i in range(2)]
+    stats = [prefix_stats(train[i], basis, obs_dofs, ctl_dofs, correlation=rho,
+                          white_fraction=kappa) for i in range(2)]
     factor = covariance_factor(w[2:]) if with_factor else None
     got = prefix_prediction_errors(mean, cov, stats, obs, ctl, alphas, floors,
                                    factor).sum(axis=0)
@@ -77,7 +77,8 @@ def test_prefix_errors_equal_dense_conditioning_on_the_readings(rho, with_factor
                 h = np.kron(np.eye(6), phi[:n_obs])           # rows DOF-major, eq. 3.21
                 z = traj[:n_obs, :6].T.ravel()
                 lag = np.abs(np.subtract.outer(np.arange(n_obs), np.arange(n_obs)))
-                noise = alphas[j] * np.kron(np.eye(6), rho ** lag)
+                shape = kappa * np.eye(n_obs) + (1.0 - kappa) * rho ** lag
+                noise = alphas[j] * np.kron(np.eye(6), shape)
                 s = h @ c[np.ix_(obs, obs)] @ h.T + noise
                 w_c = mean[ctl] + c[np.ix_(ctl, obs)] @ h.T @ np.linalg.solve(
                     s, z - h @ mean[obs])
