@@ -45,7 +45,8 @@ from typing import NamedTuple
 import numpy as np
 
 __all__ = ["CORRELATION_GRID", "WHITE_FRACTION_GRID", "WhiteningState", "check_correlation",
-           "check_white_fraction", "whiten", "whiten_step", "whiten_with_state"]
+           "check_white_fraction", "whiten", "whiten_step", "whiten_with_state",
+           "whitening_after"]
 
 #: Candidate correlations of consecutive readings' noise for the cross-validation. Not
 #: 0.98: a correlation length of 50 readings leaves a prefix little more than its first
@@ -240,3 +241,15 @@ def whiten_step(phi: np.ndarray, z: np.ndarray, state: WhiteningState | None, rh
     root = math.sqrt(s)
     return (d_phi / root, d_z / root, -0.5 * z.shape[0] * math.log(s),
             WhiteningState(count, f_phi, f_z, variance))
+
+
+def whitening_after(phi: np.ndarray, z: np.ndarray, state: WhiteningState | None, rho: float,
+                    white: float = 0.0) -> WhiteningState:
+    """:func:`whiten_step`'s state alone: for a reading whose whitened form is not needed.
+
+    Without a white share the state is the reading itself, so nothing is computed; with
+    one the noise filter still advances.
+    """
+    if rho == 0.0 or white == 0.0 or white >= 1.0:
+        return WhiteningState(1 if state is None else state.count + 1, phi, z, 0.0)
+    return whiten_step(phi, z, state, rho, white)[3]

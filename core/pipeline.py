@@ -28,7 +28,7 @@ import numpy as np
 
 from .gaussian import BlockPosterior, lapack_routines
 from .interfaces import PhaseEstimate
-from .noise import WhiteningState, whiten_step
+from .noise import WhiteningState, whiten_step, whitening_after
 from .validation import check_int, check_positive_float
 
 if TYPE_CHECKING:
@@ -372,13 +372,16 @@ class Condition(_Handler):
         s = self.session
         ctx.basis_row = s.basis_row(ctx.estimate.phase)
         own = ctx.estimate.posterior
-        phi, z, log_jacobian, s.whitening = whiten_step(
-            ctx.basis_row, ctx.z, s.whitening, s.model.noise_correlation_,
-            s.model.noise_white_fraction_)
+        rho, white = s.model.noise_correlation_, s.model.noise_white_fraction_
         if own is None:
+            phi, z, log_jacobian, s.whitening = whiten_step(ctx.basis_row, ctx.z, s.whitening,
+                                                            rho, white)
             s.posterior = s.posterior.condition_reading(
                 phi, z, s.model.observation_noise_).shifted(log_jacobian)
             return
+        # the estimator's own posterior: the reading is not conditioned on here, but the
+        # noise filter follows it for any later reading that is
+        s.whitening = whitening_after(ctx.basis_row, ctx.z, s.whitening, rho, white)
         want = s.prior.means.shape
         got = np.shape(getattr(own, "means", None))
         covs_shape = own.covariance_shape if isinstance(own, BlockPosterior) else \

@@ -515,22 +515,19 @@ def _cross_validate(trajectories: Sequence[np.ndarray], weights: np.ndarray, bas
     grid_f, grid_s = (a.ravel() for a in np.meshgrid(floors, scales, indexing="ij"))
     grid_r, grid_k = np.full(grid_f.size, shapes[0][0]), np.full(grid_f.size, shapes[0][1])
     errors = held_out_errors(shapes[0], grid_f, grid_s)
-    # the candidates of the final choice: all of them, or with more than one noise shape
-    # those at the floor that won with the first (the search is by coordinates; comparing
-    # the other floors again against the new shapes' errors would let shapes that are not
-    # chosen move the floor)
-    final = np.ones(grid_f.size, dtype=bool)
+    pool = np.arange(grid_f.size)          # the candidates of the final choice
     if len(shapes) > 1:
         floor = grid_f[_best(errors, grid_r, grid_k, grid_f, grid_s)]
-        final = grid_f == floor
         more_f, more_s = np.full(scales.size, floor), scales
         for shape in shapes[1:]:
             grid_f, grid_s = np.r_[grid_f, more_f], np.r_[grid_s, more_s]
             grid_r = np.r_[grid_r, np.full(scales.size, shape[0])]
             grid_k = np.r_[grid_k, np.full(scales.size, shape[1])]
-            final = np.r_[final, np.ones(scales.size, dtype=bool)]
             errors = np.vstack([errors, held_out_errors(shape, more_f, more_s)])
-    pool = np.flatnonzero(final)
+        # those at the floor that won with the first shape: the search is by coordinates,
+        # and comparing the other floors again against the new shapes' errors would let
+        # shapes that are not chosen move the floor
+        pool = np.flatnonzero(grid_f == floor)
     best = int(pool[_best(errors[pool], grid_r[pool], grid_k[pool], grid_f[pool],
                           grid_s[pool])])
     return RegularisationChoice(float(grid_f[best]), float(grid_s[best]), float(grid_r[best]),

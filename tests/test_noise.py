@@ -16,6 +16,7 @@ from mixip.noise import (
     whiten,
     whiten_step,
     whiten_with_state,
+    whitening_after,
 )
 from mixip.plugins.bases import GaussianBasis
 
@@ -82,6 +83,18 @@ def test_whitened_readings_have_the_identity_covariance(kappa):
     np.testing.assert_allclose(w_eye, np.linalg.inv(chol), rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(w_eye @ cov @ w_eye.T, eye, atol=1e-10)
     assert log_jac == pytest.approx(-np.log(np.diag(chol)).sum(), rel=1e-12)
+
+
+@pytest.mark.parametrize(("rho", "kappa"), [(0.0, 0.0), (0.8, 0.0), (0.8, 0.3), (0.8, 1.0)])
+def test_the_state_alone_is_the_steps_state(rho, kappa):
+    rng = np.random.default_rng(4)
+    full = alone = None
+    for phi, z in zip(rng.standard_normal((6, 4)), rng.standard_normal((6, 2)), strict=True):
+        full = whiten_step(phi, z, full, rho, kappa)[3]
+        alone = whitening_after(phi, z, alone, rho, kappa)
+        assert alone.count == full.count and alone.variance == full.variance
+        np.testing.assert_array_equal(alone.phi, full.phi)
+        np.testing.assert_array_equal(alone.z, full.z)
 
 
 def test_the_whitening_is_causal():
