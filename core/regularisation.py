@@ -211,10 +211,12 @@ def prefix_stats(traj: np.ndarray, basis: Any, obs_dofs: np.ndarray, ctl_dofs: n
     return out
 
 
-def covariance_factor(weights: np.ndarray) -> tuple[np.ndarray, float]:
-    """The factor and jitter of :func:`regularised_covariance` at floor 0.
+def covariance_factor(weights: np.ndarray) -> np.ndarray:
+    """The factor ``X`` of the sample covariance: ``S = X X^T`` (eq. 3.7).
 
-    ``regularised_covariance(weights, 0) = X X^T + eps I`` (to rounding).
+    ``regularised_covariance(weights, 0) = X X^T + eps I`` (to rounding), ``eps`` its
+    jitter; the cross-validation scores ``X X^T`` itself (its systems carry the noise
+    ``alpha I``, so they need no jitter).
 
     Parameters
     ----------
@@ -222,21 +224,17 @@ def covariance_factor(weights: np.ndarray) -> tuple[np.ndarray, float]:
 
     Returns
     -------
-    factor : ndarray, shape (n_weights, n_demos)
+    ndarray, shape (n_weights, n_demos)
         ``X = (W - mean)^T / sqrt(n - 1)``.
-    eps : float
-        ``1e-10 * mean(diag(X X^T))``.
     """
     n = weights.shape[0]
-    factor = (weights - weights.mean(axis=0)).T / np.sqrt(max(n - 1, 1))
-    eps = 1e-10 * max(float(np.einsum("ij,ij->", factor, factor)) / factor.shape[0], 1e-300)
-    return factor, eps
+    return (weights - weights.mean(axis=0)).T / np.sqrt(max(n - 1, 1))
 
 
 def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
                              stats: list[list[PrefixStats]], obs_idx: np.ndarray,
                              ctl_idx: np.ndarray, alphas: np.ndarray, floors: np.ndarray,
-                             factor: tuple[np.ndarray, float] | None = None) -> np.ndarray:
+                             factor: np.ndarray | None = None) -> np.ndarray:
     """Squared error of the predicted remaining controlled readings, per candidate.
 
     The prefix ``Y_p = Phi_p W_o + E`` is equivalent, for every Gaussian prior over
@@ -248,15 +246,17 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
     systems of every candidate are solved in one stacked call (an LU solve per candidate
     costs less than an eigendecomposition per floor shared by its six ``alpha``).
 
-    With ``factor = (X, eps)`` (:func:`covariance_factor` of the ``n_f`` training
-    demonstrations: ``cov = X X^T + eps I``) and at most half as many demonstrations as
+    With ``factor = X`` (:func:`covariance_factor` of the ``n_f`` training
+    demonstrations: ``cov = X X^T``) and at most half as many demonstrations as
     pseudo-readings (``2 n_f <= P r``) the systems are solved in the demonstrations'
     coordinates instead: with
-    ``A = M X_o`` and the block-diagonal ``B = M (floor diag(Sigma_oo) + eps I) M^T +
-    alpha I``, the push-through identity ``A^T (A A^T + B)^{-1} = (I + A^T B^{-1}
-    A)^{-1} A^T B^{-1}`` gives the mean ``mu_c + X_c y``, ``y = (I + A^T B^{-1} A)^{-1}
-    A^T B^{-1} (z - M mu_o)``: ``P`` solves of size ``r`` and one of size ``n_f`` per
-    candidate instead of one of size ``P r``, the same numbers to rounding.
+    ``A = M X_o`` and the block-diagonal ``B = floor M diag(Sigma_oo) M^T + alpha I``,
+    the push-through identity ``A^T (A A^T + B)^{-1} = (I + A^T B^{-1} A)^{-1} A^T
+    B^{-1}`` gives the mean ``mu_c + X_c y``, ``y = (I + A^T B^{-1} A)^{-1} A^T B^{-1}
+    (z - M mu_o)``: ``P`` solves of size ``r`` and one of size ``n_f`` per candidate
+    instead of one of size ``P r``, the same numbers to rounding. Each block
+    ``R diag(Sigma_oo)_p R^T`` is diagonalised once for every candidate, and with every
+    floor 0 (``B = alpha I``) the Gram matrix ``A^T A`` is formed once for them all.
 
     Parameters
     ----------
@@ -269,8 +269,8 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
         Weight indices of the observed and controlled DOFs.
     alphas, floors : ndarray, shape (n_candidates,)
         Observation noise variance (eq. 3.22) and relative floor of each candidate.
-    factor : tuple (ndarray, shape (D N, n_f), float), optional
-        ``cov``'s factor and jitter, when ``cov`` is a sample covariance at floor 0.
+    factor : ndarray, shape (D N, n_f), optional
+        ``cov``'s factor, when ``cov`` is a sample covariance ``X X^T``.
 
     Returns
     -------
@@ -288,43 +288,60 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
     floor_diag = np.diag(s_oo).reshape(p, 1, n_basis)
     mu_o, mu_c = mean[obs_idx].reshape(p, n_basis), mean[ctl_idx]
     out = np.zeros((len(stats), alphas.size, len(stats[0]) if stats else 0))
-    batches: dict[int, list[tuple[int, int, PrefixStats, np.ndarray]]] = {}
-    for d, demo in enumerate(stats):
+    groups: dict[tuple[bool, int], list[tuple[int, int, PrefixStats]]] = {}
+    for d, demo in enumerate(stats):       # prefixes of one rank are solved together
         for f, st in enumerate(demo):
-            r = st.lt                                  # pseudo-readings z = M w_o (eq. 3.21)
-            rank = r.shape[0]
-            k = p * rank
-            innov = st.z - (mu_o @ r.T).ravel()
-            if factor is not None and 2 * factor[0].shape[1] <= k:
-                batches.setdefault(rank, []).append((d, f, st, innov))
-                continue
-            m_s_m = (r @ s_blocks @ r.T).transpose(0, 2, 1, 3).reshape(k, k)
-            m_d_m = np.zeros((p, rank, p, rank))       # M diag(Sigma_oo) M^T: block diagonal
-            m_d_m[range(p), :, range(p), :] = (r * floor_diag) @ r.T
-            gain_t = (s_co @ r.T).reshape(q * n_basis, k)                 # Sigma_co M^T
-            systems = m_s_m + floors[:, None, None] * m_d_m.reshape(k, k)  # (C, K, K)
-            systems.reshape(alphas.size, k * k)[:, ::k + 1] += alphas[:, None]
-            sol = np.linalg.solve(systems, np.broadcast_to(innov[:, None],
-                                                           (alphas.size, k, 1)))[..., 0]
-            w_c = (mu_c + sol @ gain_t.T).reshape(1, alphas.size, q, n_basis)
-            out[d, :, f] = _remaining_errors(w_c, [st])[0]
-    if batches:
-        x_o = factor[0][obs_idx].reshape(p, n_basis, -1)              # (P, N, n_f)
-        x_c_t = np.ascontiguousarray(factor[0][ctl_idx].T)             # (n_f, Q N)
-        levels = np.unique(floors, return_inverse=True)
-        per_prefix = alphas.size * p * n_basis * x_o.shape[2]
-        size = max(1, _BATCH_FLOATS // per_prefix)
-        for group in batches.values():
-            for start in range(0, len(group), size):
-                part = group[start:start + size]
-                w_c = _low_rank_means(np.array([st.lt for _, _, st, _ in part]), x_o, x_c_t,
-                                      factor[1], floor_diag,
-                                      np.array([z for *_, z in part]), mu_c, alphas, levels)
-                errors = _remaining_errors(w_c.reshape(len(part), alphas.size, q, n_basis),
-                                           [st for _, _, st, _ in part])
-                for (d, f, _, _), e in zip(part, errors, strict=True):
-                    out[d, :, f] = e
+            rank = st.lt.shape[0]
+            low = factor is not None and 2 * factor.shape[1] <= p * rank
+            groups.setdefault((low, rank), []).append((d, f, st))
+    if factor is not None:
+        x_o = factor[obs_idx].reshape(p, n_basis, -1)                 # (P, N, n_f)
+        x_c_t = np.ascontiguousarray(factor[ctl_idx].T)                # (n_f, Q N)
+    for (low, rank), group in groups.items():
+        k = p * rank
+        size = max(1, _BATCH_FLOATS // (alphas.size * k * (x_o.shape[2] if low else k)))
+        for start in range(0, len(group), size):
+            part = [st for *_, st in group[start:start + size]]
+            r = np.array([st.lt for st in part])       # pseudo-readings z = M w_o (eq. 3.21)
+            innov = np.array([st.z for st in part]) - (mu_o @ np.swapaxes(r, 1, 2)).reshape(
+                len(part), k)
+            if low:
+                w_c = _low_rank_means(r, x_o, x_c_t, floor_diag, innov, mu_c, alphas, floors)
+            else:
+                w_c = _dense_means(r, s_blocks, s_co, floor_diag, innov, mu_c, alphas, floors)
+            errors = _remaining_errors(w_c.reshape(len(part), alphas.size, q, n_basis), part)
+            for (d, f, _), e in zip(group[start:start + size], errors, strict=True):
+                out[d, :, f] = e
     return out
+
+
+def _dense_means(r: np.ndarray, s_blocks: np.ndarray, s_co: np.ndarray,
+                 floor_diag: np.ndarray, innov: np.ndarray, mu_c: np.ndarray,
+                 alphas: np.ndarray, floors: np.ndarray) -> np.ndarray:
+    """Posterior means of the controlled weights, ``(B, C, Q N)``, by solves of size ``P r``.
+
+    ``mu_c + Sigma_co M^T (M Sigma_oo M^T + floor M diag(Sigma_oo) M^T + alpha I)^{-1}
+    innov`` (see :func:`prefix_prediction_errors`) for ``B`` prefixes of one rank ``r``:
+    ``r`` is ``(B, r, N)``, ``s_blocks`` ``Sigma_oo``'s ``(P, P, N, N)`` blocks, ``s_co``
+    ``(Q N, P, N)``, ``floor_diag`` ``(P, 1, N)``, ``innov`` ``(B, P r)``, ``alphas`` and
+    ``floors`` ``(C,)``. ``M = I_P kron R`` is block diagonal: its products are taken
+    block by block.
+    """
+    n_b, rank = r.shape[:2]
+    p = s_blocks.shape[0]
+    k = p * rank
+    r_t = np.swapaxes(r, 1, 2)                                        # (B, N, r)
+    m_s_m = (r[:, None, None] @ s_blocks[None] @ r_t[:, None, None]   # (B, P, P, r, r)
+             ).transpose(0, 1, 3, 2, 4).reshape(n_b, 1, k, k)
+    m_d_m = np.zeros((n_b, p, rank, p, rank))   # M diag(Sigma_oo) M^T: block diagonal
+    m_d_m[:, range(p), :, range(p), :] = np.swapaxes((r[:, None] * floor_diag)
+                                                     @ r_t[:, None], 0, 1)
+    gain_t = (s_co[None] @ r_t[:, None]).reshape(n_b, -1, k)          # Sigma_co M^T
+    systems = m_s_m + floors[:, None, None] * m_d_m.reshape(n_b, 1, k, k)   # (B, C, K, K)
+    systems.reshape(n_b, alphas.size, k * k)[..., ::k + 1] += alphas[:, None]
+    sol = np.linalg.solve(systems, np.broadcast_to(innov[:, None, :, None],
+                                                   systems.shape[:3] + (1,)))[..., 0]
+    return mu_c + sol @ np.swapaxes(gain_t, 1, 2)
 
 
 def _remaining_errors(w_c: np.ndarray, stats: list[PrefixStats]) -> np.ndarray:
@@ -343,37 +360,38 @@ def _remaining_errors(w_c: np.ndarray, stats: list[PrefixStats]) -> np.ndarray:
     return sq / np.array([st.count for st in stats], dtype=float)[:, None]
 
 
-def _low_rank_means(r: np.ndarray, x_o: np.ndarray, x_c_t: np.ndarray, eps: float,
+def _low_rank_means(r: np.ndarray, x_o: np.ndarray, x_c_t: np.ndarray,
                     floor_diag: np.ndarray, innov: np.ndarray, mu_c: np.ndarray,
-                    alphas: np.ndarray, floors: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+                    alphas: np.ndarray, floors: np.ndarray) -> np.ndarray:
     """Posterior means of the controlled weights, ``(B, C, Q N)``, in the demonstrations' basis.
 
     ``mu_c + X_c y`` with ``y = (I + A^T B^{-1} A)^{-1} A^T B^{-1} innov`` (see
     :func:`prefix_prediction_errors`) for ``B`` prefixes of one rank ``r`` at once: ``r``
     is ``(B, r, N)``, ``x_o`` ``(P, N, n_f)``, ``x_c_t`` ``(n_f, Q N)``, ``floor_diag``
-    ``(P, 1, N)``, ``innov`` ``(B, P r)``; ``floors`` is the distinct floors and each
-    candidate's index among them. Each block of ``B - alpha I`` is diagonalised once per
-    floor, ``V Lambda V^T``, so the candidates' ``alpha`` only rescale ``V^T A`` and
-    ``V^T innov``.
+    ``(P, 1, N)``, ``innov`` ``(B, P r)``, ``alphas`` and ``floors`` ``(C,)``. Each block
+    ``R diag(Sigma_oo)_p R^T`` of the floor is diagonalised once, ``V Lambda V^T``, for
+    every candidate: its ``B = V (floor Lambda + alpha I) V^T`` only rescales ``V^T A``
+    and ``V^T innov``; with every floor 0, ``A^T B^{-1} A = A^T A / alpha``.
     """
     n_b, rank = r.shape[:2]
     p, n_f = x_o.shape[0], x_o.shape[2]
     k = p * rank
-    levels, which = floors
-    r_t = np.swapaxes(r, 1, 2)[:, None]                               # (B, 1, N, r)
     a = r[:, None] @ x_o[None]                                        # (B, P, r, n_f)
-    blocks = (levels[None, :, None, None, None] * ((r[:, None] * floor_diag) @ r_t)[:, None]
-              + eps * (r @ r_t[:, 0])[:, None, None])                 # (B, F, P, r, r)
-    lam, vec = np.linalg.eigh(blocks)
-    v_t = np.swapaxes(vec, -1, -2)
-    v_a = (v_t @ a[:, None]).reshape(n_b, levels.size, k, n_f)[:, which]   # (B, C, P r, n_f)
-    v_z = (v_t @ innov.reshape(n_b, 1, p, rank, 1)).reshape(n_b, levels.size, k)[:, which]
-    inv = 1.0 / (lam.reshape(n_b, levels.size, k)[:, which] + alphas[:, None])
-    scaled = v_a * inv[..., None]                                     # B^-1 A in V's basis
-    gram = np.swapaxes(v_a, -1, -2) @ scaled                          # A^T B^-1 A
+    z = innov.reshape(n_b, p, rank, 1)
+    if np.any(floors > 0.0):
+        lam, vec = np.linalg.eigh((r[:, None] * floor_diag) @ np.swapaxes(r, 1, 2)[:, None])
+        v_t = np.swapaxes(vec, -1, -2)                                # (B, P, r, r)
+        a, z = (v_t @ a).reshape(n_b, k, n_f), (v_t @ z).reshape(n_b, 1, k)
+        inv = 1.0 / (floors[:, None] * lam.reshape(n_b, 1, k) + alphas[:, None])   # (B, C, P r)
+        gram = np.swapaxes(a, 1, 2)[:, None] @ (a[:, None] * inv[..., None])   # A^T B^-1 A
+        rhs = (inv * z) @ a                                           # A^T B^-1 innov
+    else:                                                             # B = alpha I
+        a, z = a.reshape(n_b, k, n_f), z.reshape(n_b, 1, k)
+        scale = 1.0 / alphas[:, None, None]
+        gram = (np.swapaxes(a, 1, 2) @ a)[:, None] * scale            # (B, C, n_f, n_f)
+        rhs = (z @ a) * scale[..., 0]
     gram[..., range(n_f), range(n_f)] += 1.0
-    rhs = np.swapaxes(scaled, -1, -2) @ v_z[..., None]                # A^T B^-1 innov
-    return mu_c + np.linalg.solve(gram, rhs)[..., 0] @ x_c_t
+    return mu_c + np.linalg.solve(gram, rhs[..., None])[..., 0] @ x_c_t
 
 
 def cross_validated_regularisation(trajectories: Sequence[np.ndarray], weights: np.ndarray,
@@ -487,8 +505,8 @@ def _cross_validate(trajectories: Sequence[np.ndarray], weights: np.ndarray, bas
         for k in range(n_folds):
             for lab in labels:
                 train = weights[(folds != k) & (groups == lab)]
-                splits.append((train.mean(axis=0), regularised_covariance(train, 0.0),
-                               covariance_factor(train),
+                factor = covariance_factor(train)
+                splits.append((train.mean(axis=0), factor @ factor.T, factor,
                                np.flatnonzero((folds == k) & (groups == lab))[:per_fold]))
     stats_of: dict[tuple[int, float, float], list] = {}   # a demonstration's prefixes
 

@@ -58,11 +58,12 @@ def test_prefix_errors_equal_dense_conditioning_on_the_readings(rho, kappa, with
     w, n_b = wfit.weights, basis.n_basis
     obs = np.arange(6 * n_b)
     ctl = np.arange(6 * n_b, 12 * n_b)
-    mean, cov = w[2:].mean(0), regularised_covariance(w[2:], 0.0)
+    x = covariance_factor(w[2:])
+    mean, cov = w[2:].mean(0), x @ x.T
     alphas, floors = np.array([1e-3, 4e-3]), np.array([0.0, 0.01])
     stats = [prefix_stats(train[i], basis, obs_dofs, ctl_dofs, correlation=rho,
                           white_fraction=kappa) for i in range(2)]
-    factor = covariance_factor(w[2:]) if with_factor else None
+    factor = x if with_factor else None
     got = prefix_prediction_errors(mean, cov, stats, obs, ctl, alphas, floors,
                                    factor).sum(axis=0)
     expected = np.zeros_like(got)
@@ -89,17 +90,23 @@ def test_prefix_errors_equal_dense_conditioning_on_the_readings(rho, kappa, with
 
 def test_the_covariance_factor_reproduces_the_covariance():
     w = np.random.default_rng(3).standard_normal((7, 20)) * np.arange(1, 21)
-    x, eps = covariance_factor(w)
+    x = covariance_factor(w)
     assert x.shape == (20, 7)
-    np.testing.assert_allclose(x @ x.T + eps * np.eye(20), regularised_covariance(w, 0.0),
+    np.testing.assert_allclose(x @ x.T, np.cov(w, rowvar=False), rtol=1e-12, atol=1e-12)
+    jitter = 1e-10 * np.mean(np.diag(x @ x.T))
+    np.testing.assert_allclose(x @ x.T + jitter * np.eye(20), regularised_covariance(w, 0.0),
                                rtol=1e-12, atol=1e-12)
 
 
 @settings(max_examples=25, deadline=None)
 @given(st.integers(2, 14), st.integers(3, 8), st.integers(1, 3), st.integers(1, 3),
-       st.floats(0.0, 0.95), st.integers(0, 2**31 - 1))
-def test_the_factor_path_equals_the_direct_solve(n_f, n_basis, p, q, rho, seed):
-    """Solving in the demonstrations' coordinates gives the direct solve's errors."""
+       st.floats(0.0, 0.95), st.booleans(), st.integers(0, 2**31 - 1))
+def test_the_factor_path_equals_the_direct_solve(n_f, n_basis, p, q, rho, floored, seed):
+    """Solving in the demonstrations' coordinates gives the direct solve's errors.
+
+    With floors among the candidates (the floor's blocks diagonalised) and without (every
+    candidate's Gram matrix ``A^T A / alpha``).
+    """
     rng = np.random.default_rng(seed)
     basis = GaussianBasis(n_basis)
     m = (p + q) * n_basis
@@ -115,11 +122,11 @@ def test_the_factor_path_equals_the_direct_solve(n_f, n_basis, p, q, rho, seed):
     ctl = np.arange(p * n_basis, m)
     stats = [prefix_stats(tr, basis, obs_dofs, ctl_dofs, correlation=rho) for tr in trajs]
     alphas = np.array([1e-3, 1e-2, 1e-3, 0.1])
-    floors = np.array([0.0, 0.0, 0.01, 0.1])
-    mean, cov = w.mean(axis=0), regularised_covariance(w, 0.0)
+    floors = np.array([0.0, 0.0, 0.01, 0.1]) if floored else np.zeros(4)
+    x = covariance_factor(w)
+    mean, cov = w.mean(axis=0), x @ x.T
     direct = prefix_prediction_errors(mean, cov, stats, obs, ctl, alphas, floors)
-    low = prefix_prediction_errors(mean, cov, stats, obs, ctl, alphas, floors,
-                                   covariance_factor(w))
+    low = prefix_prediction_errors(mean, cov, stats, obs, ctl, alphas, floors, x)
     np.testing.assert_allclose(low, direct, rtol=1e-7, atol=1e-12)
 
 
@@ -162,7 +169,8 @@ def test_cross_validation_is_on_the_grid_and_deterministic():
 
 def test_the_errors_are_over_three_fold_assignments():
     """Every white-noise candidate's error: the geometric mean over the held-out prefixes
-    of the three assignments of :data:`CV_REPEATS` (the given order, seeds 1 and 2)."""
+    of the three assignments of :data:`CV_REPEATS` (the given order, seeds 1 and 2), each
+    conditioned on the other folds' sample covariance with the floor (no jitter)."""
     train, basis, wfit, obs, ctl = _problem(n_demos=15)
     trajs, w = list(train), wfit.weights
     choice = cross_validated_regularisation(trajs, w, basis, obs, ctl, 1e-4)
@@ -181,7 +189,7 @@ def test_the_errors_are_over_three_fold_assignments():
             train_w = w[folds != k]
             stats = [prefix_stats(trajs[i], basis, obs, ctl) for i in np.flatnonzero(folds == k)]
             per_demo.append(prefix_prediction_errors(
-                train_w.mean(axis=0), regularised_covariance(train_w, 0.0), stats, obs_idx,
+                train_w.mean(axis=0), np.cov(train_w, rowvar=False), stats, obs_idx,
                 ctl_idx, choice.noise_scales[white] * 1e-4, choice.floors[white]))
     expected = np.exp(np.mean(np.log(np.concatenate(per_demo)), axis=0))
     np.testing.assert_allclose(choice.errors[white], expected, rtol=1e-9)   # tiny: 1e-12 max
