@@ -53,17 +53,22 @@ class BenchRow:
 
 
 def median_time(fn: Callable[[], object], *, repeats: int = 7, min_time: float = 0.05) -> float:
-    """Median seconds per call of ``fn`` over ``repeats`` runs of an auto-sized loop."""
+    """Median seconds per call of ``fn`` over ``repeats`` runs of an auto-sized loop.
+
+    The loop doubles from one call until a run takes ``min_time / 5``; a single call that
+    long is already the first run (a fit of seconds is not repeated once more to size it).
+    """
     number = 1
     while True:
         t0 = time.perf_counter()
         for _ in range(number):
             fn()
-        if time.perf_counter() - t0 >= min_time / 5 or number >= 1 << 20:
+        elapsed = time.perf_counter() - t0
+        if elapsed >= min_time / 5 or number >= 1 << 20:
             break
         number *= 2
-    samples = []
-    for _ in range(repeats):
+    samples = [elapsed] if number == 1 else []
+    while len(samples) < repeats:
         t0 = time.perf_counter()
         for _ in range(number):
             fn()

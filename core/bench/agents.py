@@ -189,10 +189,11 @@ def benchmark_rows(repeats: int, quick: bool, say: Callable[[str], None]) -> lis
         oracle = None
         for strategy in STRATEGIES:
             label = f"{n_agents} agents, {strategy}"
+            t0 = time.perf_counter()
             model = _fit(strategy, train)
-            fit_s = median_time(lambda s=strategy, d=train: _fit(s, d),   # one fit if quick
-                                repeats=1 if quick else max(3, repeats // 2),
-                                min_time=0.0 if quick else 0.2)
+            fit_s = (time.perf_counter() - t0 if quick       # quick: that one fit
+                     else median_time(lambda s=strategy, d=train: _fit(s, d),
+                                      repeats=max(3, repeats // 2), min_time=0.2))
             rows.append(BenchRow(f"{label}: fit 40 demonstrations", fit_s * 1e3, "ms"))
             rows.append(BenchRow(f"  {label}: peak memory of the fit",
                                  _fit_peak_mb(strategy, train), "MB"))
