@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import mixip
@@ -293,24 +293,19 @@ def _rmse(model, test, fractions=(0.3, 0.5, 0.8)):
     return np.array(out).reshape(len(test), len(fractions)).mean(axis=0)
 
 
-#: Draws of the test below known to fail, with and without the noise's white share: the
-#: cross-validation picks a floor of 1e-4 and pays 3.3-4.6 % at 80 % observed.
-_OVER_REGULARISED = {6, 7, 22, 1582}
-
-
 @settings(max_examples=4, deadline=None, derandomize=True)
 @given(st.integers(0, 10_000))
 def test_default_is_within_3_percent_of_unregularised_when_well_conditioned(seed):
     """More demonstrations (120) than weights (36): the default must not pay for regularising.
 
-    Derandomised: the same draws in every run. Over seeds 0-31, 29 hold; seeds 6, 7 and 22
-    do not, nor 1582 (:data:`_OVER_REGULARISED`, left out here; see the issue).
+    Derandomised: the same draws in every run. Scored on 400 held-out demonstrations: on 30
+    the ratio moves by a few percent from one draw of them to the next (seeds 6, 7 and 1582
+    were 1.037-1.046 at 80 % on 30, 1.024, 1.024 and 0.986 on 400); over seeds 0-31 every
+    ratio is at most 1.025 on 400.
     """
     from mixip.family import reaching_pair
 
-    assume(seed not in _OVER_REGULARISED)
-
-    trajs = reaching_pair(150, dofs=3, rng=seed, noise_std=0.005)  # the leader fixes the goal
+    trajs = reaching_pair(520, dofs=3, rng=seed, noise_std=0.005)  # the leader fixes the goal
     agents = [mixip.Agent("leader", 3), mixip.Agent("follower", 3)]
     train = mixip.DemonstrationSet(trajs[:120], agents)
     default = mixip.InteractionPrimitives(observed="leader", n_basis=6).fit(train)
