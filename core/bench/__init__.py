@@ -210,14 +210,14 @@ def _dense_fit(demos, n_basis: int) -> None:
     np.cov(w.T)
 
 
-def _fit_rows(repeats: int) -> list[BenchRow]:
+def _fit_rows(repeats: int, quick: bool) -> list[BenchRow]:
     out = []
+    runs = 1 if quick else max(3, repeats // 2)            # quick: one fit of each size
     for n in (40, 200):
         demos = synthetic_handover(n, rng=5).demonstrations()
         ours = median_time(lambda d=demos: InteractionPrimitives(
-            observed="leader", n_basis=15).fit(d), repeats=max(3, repeats // 2), min_time=0.2)
-        dense = median_time(lambda d=demos: _dense_fit(d, 15), repeats=max(3, repeats // 2),
-                            min_time=0.2)
+            observed="leader", n_basis=15).fit(d), repeats=runs, min_time=0.2)
+        dense = median_time(lambda d=demos: _dense_fit(d, 15), repeats=runs, min_time=0.2)
         out.append(BenchRow(f"fit {n} demonstrations (12 DOF x 15 bases)", ours * 1e3, "ms",
                             dense * 1e3, "<= 500 ms" if n == 200 else ""))
     return out
@@ -318,7 +318,7 @@ def run_benchmarks(*, repeats: int = 7, quick: bool = False,
         repeats = 3
     rows: list[BenchRow] = []
     if "core" in groups:
-        rows += _core_rows(repeats, say)
+        rows += _core_rows(repeats, quick, say)
     if "family" in groups:
         from .family import benchmark_rows as family_rows
 
@@ -341,7 +341,7 @@ def run_benchmarks(*, repeats: int = 7, quick: bool = False,
     return rows
 
 
-def _core_rows(repeats: int, say: Callable[[str], None]) -> list[BenchRow]:
+def _core_rows(repeats: int, quick: bool, say: Callable[[str], None]) -> list[BenchRow]:
     data = synthetic_handover(50, rng=1)
     rows: list[BenchRow] = []
     for n_basis in (15, 20):
@@ -350,7 +350,7 @@ def _core_rows(repeats: int, say: Callable[[str], None]) -> list[BenchRow]:
     say("batch conditioning")
     rows += _batch_rows(data, repeats)
     say("fitting")
-    rows += _fit_rows(repeats)
+    rows += _fit_rows(repeats, quick)
     say("import time")
     rows.append(_import_row(repeats))
     say("accuracy on 10 held-out demonstrations")
