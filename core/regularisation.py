@@ -73,6 +73,9 @@ _MIN_TASK = 6
 _SCORE_BUDGET = 40 * 90 ** 3
 #: Floats of the largest intermediate when held-out prefixes are solved together.
 _BATCH_FLOATS = 4_000_000
+#: Pseudo-readings from which the direct solves are Cholesky factorisations, one LAPACK call
+#: each, instead of numpy's stacked LU solve (faster only once the flops outweigh a call).
+_CHOLESKY_SIZE = 32
 
 
 def check_floor(value: Any, name: str = "covariance_floor") -> str | float:
@@ -339,9 +342,33 @@ def _dense_means(r: np.ndarray, s_blocks: np.ndarray, s_co: np.ndarray,
     gain_t = (s_co[None] @ r_t[:, None]).reshape(n_b, -1, k)          # Sigma_co M^T
     systems = m_s_m + floors[:, None, None] * m_d_m.reshape(n_b, 1, k, k)   # (B, C, K, K)
     systems.reshape(n_b, alphas.size, k * k)[..., ::k + 1] += alphas[:, None]
-    sol = np.linalg.solve(systems, np.broadcast_to(innov[:, None, :, None],
-                                                   systems.shape[:3] + (1,)))[..., 0]
+    if k < _CHOLESKY_SIZE:
+        sol = np.linalg.solve(systems, np.broadcast_to(innov[:, None, :, None],
+                                                       systems.shape[:3] + (1,)))[..., 0]
+    else:
+        sol = _positive_definite_solves(systems, innov)
     return mu_c + sol @ np.swapaxes(gain_t, 1, 2)
+
+
+def _positive_definite_solves(systems: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """``x`` of ``systems[b, c] x = rhs[b]``, ``(B, C, K)``, by LAPACK's Cholesky ``dposv``.
+
+    Each system is positive definite (``alpha > 0``); one ``dposv`` a system costs about
+    60 % of the LU solve of :func:`numpy.linalg.solve` at ``K >= 32`` (half the flops).
+    The systems are overwritten.
+    """
+    from scipy.linalg import lapack
+
+    n_b, n_c, k = systems.shape[:3]
+    flat = systems.reshape(n_b * n_c, k, k)
+    out = np.empty((n_b * n_c, k))
+    for i in range(flat.shape[0]):
+        # a symmetric C-ordered matrix is its own Fortran-ordered transpose: no copy
+        _, x, info = lapack.dposv(flat[i].T, rhs[i // n_c][:, None], overwrite_a=True)
+        if info != 0:
+            raise np.linalg.LinAlgError("a held-out prefix's system is not positive definite")
+        out[i] = x[:, 0]
+    return out.reshape(n_b, n_c, k)
 
 
 def _remaining_errors(w_c: np.ndarray, stats: list[PrefixStats]) -> np.ndarray:
