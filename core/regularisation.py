@@ -246,8 +246,10 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
     ``mu_c + Sigma_co M^T (M Sigma_oo M^T + floor M diag(Sigma_oo) M^T + alpha I)^{-1}
     (z - M mu_o)``. The floor leaves ``Sigma_co`` unchanged, so ``Sigma_co M^T``,
     ``M Sigma_oo M^T`` and ``M diag(Sigma_oo) M^T`` are formed once per prefix, and the
-    systems of every candidate are solved in one stacked call (an LU solve per candidate
-    costs less than an eigendecomposition per floor shared by its six ``alpha``).
+    systems of every candidate are solved directly (a solve per candidate costs less than
+    an eigendecomposition per floor shared by its six ``alpha``): small ones in one
+    stacked LU call over the prefixes of a rank, from :data:`_CHOLESKY_SIZE`
+    pseudo-readings by one Cholesky factorisation each.
 
     With ``factor = X`` (:func:`covariance_factor` of the ``n_f`` training
     demonstrations: ``cov = X X^T``) and at most half as many demonstrations as
