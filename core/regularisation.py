@@ -306,7 +306,8 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
         k = p * rank
         size = max(1, _BATCH_FLOATS // (alphas.size * k * (x_o.shape[2] if low else k)))
         for start in range(0, len(group), size):
-            part = [st for *_, st in group[start:start + size]]
+            chunk = group[start:start + size]
+            part = [st for *_, st in chunk]
             r = np.array([st.lt for st in part])       # pseudo-readings z = M w_o (eq. 3.21)
             innov = np.array([st.z for st in part]) - (mu_o @ np.swapaxes(r, 1, 2)).reshape(
                 len(part), k)
@@ -315,9 +316,17 @@ def prefix_prediction_errors(mean: np.ndarray, cov: np.ndarray,
             else:
                 w_c = _dense_means(r, s_blocks, s_co, floor_diag, innov, mu_c, alphas, floors)
             errors = _remaining_errors(w_c.reshape(len(part), alphas.size, q, n_basis), part)
-            for (d, f, _), e in zip(group[start:start + size], errors, strict=True):
+            for (d, f, _), e in zip(chunk, errors, strict=True):
                 out[d, :, f] = e
     return out
+
+
+def _floor_blocks(r: np.ndarray, floor_diag: np.ndarray) -> np.ndarray:
+    """The blocks ``R diag(Sigma_oo)_p R^T`` of ``M diag(Sigma_oo) M^T``, ``(B, P, r, r)``.
+
+    ``r`` is ``(B, r, N)``, ``floor_diag`` ``(P, 1, N)``.
+    """
+    return (r[:, None] * floor_diag) @ np.swapaxes(r, 1, 2)[:, None]
 
 
 def _dense_means(r: np.ndarray, s_blocks: np.ndarray, s_co: np.ndarray,
@@ -339,8 +348,7 @@ def _dense_means(r: np.ndarray, s_blocks: np.ndarray, s_co: np.ndarray,
     m_s_m = (r[:, None, None] @ s_blocks[None] @ r_t[:, None, None]   # (B, P, P, r, r)
              ).transpose(0, 1, 3, 2, 4).reshape(n_b, 1, k, k)
     m_d_m = np.zeros((n_b, p, rank, p, rank))   # M diag(Sigma_oo) M^T: block diagonal
-    m_d_m[:, range(p), :, range(p), :] = np.swapaxes((r[:, None] * floor_diag)
-                                                     @ r_t[:, None], 0, 1)
+    m_d_m[:, range(p), :, range(p), :] = np.swapaxes(_floor_blocks(r, floor_diag), 0, 1)
     gain_t = (s_co[None] @ r_t[:, None]).reshape(n_b, -1, k)          # Sigma_co M^T
     systems = m_s_m + floors[:, None, None] * m_d_m.reshape(n_b, 1, k, k)   # (B, C, K, K)
     systems.reshape(n_b, alphas.size, k * k)[..., ::k + 1] += alphas[:, None]
@@ -408,7 +416,7 @@ def _low_rank_means(r: np.ndarray, x_o: np.ndarray, x_c_t: np.ndarray,
     a = r[:, None] @ x_o[None]                                        # (B, P, r, n_f)
     z = innov.reshape(n_b, p, rank, 1)
     if np.any(floors > 0.0):
-        lam, vec = np.linalg.eigh((r[:, None] * floor_diag) @ np.swapaxes(r, 1, 2)[:, None])
+        lam, vec = np.linalg.eigh(_floor_blocks(r, floor_diag))
         v_t = np.swapaxes(vec, -1, -2)                                # (B, P, r, r)
         a, z = (v_t @ a).reshape(n_b, k, n_f), (v_t @ z).reshape(n_b, 1, k)
         inv = 1.0 / (floors[:, None] * lam.reshape(n_b, 1, k) + alphas[:, None])   # (B, C, P r)
