@@ -124,10 +124,13 @@ __all__ = ["JointEKF", "SubspaceEKF", "JointEnsemble", "JointPhaseTracker", "Bay
            "EnsembleBIP", "VelocityPrior", "demonstrated_velocity_prior", "fixed_velocity_prior",
            "velocity_hypotheses", "demo_responsibilities", "demo_masses", "merge_hypotheses",
            "hypotheses_to_keep", "retire_components", "within_components", "merge_cost",
-           "DEFAULT_EXPECTED_LENGTH", "MERGE_EVERY"]
+           "DEFAULT_EXPECTED_LENGTH", "MERGE_EVERY", "MERGE_CHECKS"]
 
 #: readings between two checks of :meth:`JointPhaseTracker._merge_converged`
 MERGE_EVERY = 10
+#: successive checks over which a component's hypotheses must keep their relative log
+#: weights (within ``merge_drift`` nats at each) before they may be merged
+MERGE_CHECKS = 2
 
 
 def _innovation_factor(cov: np.ndarray, what: str) -> np.ndarray:
@@ -1090,6 +1093,15 @@ class JointPhaseTracker:
         forecast without readings). Its log weight becomes ``-inf`` (its responsibility
         was already an exact 0 below 745 nats). A retired component does not come back;
         the best one is never retired. ``None`` retires none.
+    merge : float or None
+        Every :data:`MERGE_EVERY` readings, a mixture component whose hypotheses are within
+        ``merge`` nats of their moment-matched Gaussian (:func:`merge_cost`) is filtered as
+        that Gaussian from then on (a :class:`JointEKF` only). ``None`` merges none.
+    merge_drift : float or None
+        With it, a component is merged only once its hypotheses' log weights relative to
+        its best have moved by at most ``merge_drift`` nats from each check to the next
+        over the last :data:`MERGE_CHECKS` checks: the readings no longer tell them apart.
+        ``None``: on ``merge`` alone.
 
     Attributes
     ----------
@@ -1104,7 +1116,7 @@ class JointPhaseTracker:
     def __init__(self, model: Any, make_filter: Callable[[], JointEKF | JointEnsemble],
                  n_hypotheses: int = 1, *, share_posterior: bool = True,
                  prune: float | None = None, retire: float | None = None,
-                 merge: float | None = None) -> None:
+                 merge: float | None = None, merge_drift: float | None = None) -> None:
         self.model = model
         self._make_filter = make_filter
         self._n_hypotheses = n_hypotheses
@@ -1112,6 +1124,7 @@ class JointPhaseTracker:
         self._prune = prune
         self._retire = retire
         self._merge = merge
+        self._merge_drift = merge_drift
         self.reset()
 
     def reset(self) -> None:
@@ -1121,6 +1134,8 @@ class JointPhaseTracker:
         self.component = np.repeat(np.arange(self._n_components), self._n_hypotheses)
         self.retired: dict[int, int] = {}
         self._frozen: dict[int, tuple[np.ndarray, np.ndarray]] = {}   # state mean, cov
+        # per merge check: each component's log weights relative to its best hypothesis
+        self._relative_history: list[dict[int, np.ndarray]] = []
         self._n_readings = 0
         self._started = False
 
@@ -1149,33 +1164,64 @@ class JointPhaseTracker:
 
         A component's hypotheses are replaced by their moment-matched Gaussian (its mean,
         covariance and log-sum-exp log weight: every estimate and posterior of this reading
-        stays the same) when :func:`merge_cost` is at most ``tolerance`` nats.
+        stays the same) when :func:`merge_cost` is at most ``tolerance`` nats and, with a
+        ``merge_drift``, their relative log weights have held still (:meth:`_settled`).
         """
         f = self.filter
         component = self.component
-        keep = np.ones(component.size, dtype=bool)
+        # a component's hypotheses are adjacent: its slice [first, end), found in floats
+        # (a handful of hypotheses, checked every MERGE_EVERY readings on every session)
+        groups: dict[int, list[int]] = {}
+        for i, k in enumerate(component.tolist()):
+            groups.setdefault(k, [i, i])[1] = i + 1
+        if self._merge_drift is not None:
+            lw = f.log_weights.tolist()
+            relative = {}
+            for k, (first, end) in groups.items():
+                top = max(lw[first:end])
+                relative[k] = [v - top for v in lw[first:end]]
+            self._relative_history = [*self._relative_history, relative][-MERGE_CHECKS - 1:]
+        keep = None
         means = covs = log_w = previous = None
-        for k in np.unique(component):
-            rows = np.flatnonzero(component == k)
-            if rows.size < 2:
+        for k, (first, end) in groups.items():
+            if end - first < 2 or (self._merge_drift is not None and not self._settled(k)):
                 continue
+            rows = slice(first, end)
             cost, mean, cov, w = merge_cost(f.means[rows], f.covs[rows], f.log_weights[rows])
             if not cost <= tolerance:
                 continue
             if means is None:
                 means, covs, log_w = f.means.copy(), f.covs.copy(), f.log_weights.copy()
                 previous = None if f._previous is None else f._previous.copy()
-            first = rows[0]
+                keep = np.ones(component.size, dtype=bool)
             means[first], covs[first] = mean, cov
             log_w[first] = logsumexp(f.log_weights[rows])
             if previous is not None:
                 previous[first] = w @ previous[rows]
-            keep[rows[1:]] = False
+            keep[first + 1:end] = False
         if means is None:
             return
         f.means, f.covs, f.log_weights, f._previous = means, covs, log_w, previous
         f.keep(keep)
         self.component = component[keep]
+
+    def _settled(self, k: int) -> bool:
+        """Whether component ``k``'s hypotheses have held their relative log weights.
+
+        At most ``merge_drift`` nats from each of the last :data:`MERGE_CHECKS` checks to
+        the next, with the same hypotheses at each (a pruned one starts the count again).
+        """
+        history = self._relative_history
+        if len(history) <= MERGE_CHECKS:
+            return False
+        size = len(history[-1][k])
+        for before, after in zip(history[:-1], history[1:], strict=True):
+            if len(before.get(k, ())) != size:
+                return False
+            if max(abs(x - y) for x, y in zip(after[k], before[k], strict=True)) > \
+                    self._merge_drift:
+                return False
+        return True
 
     def _retire_components(self, retire: float) -> None:
         """Retire the components more than ``retire`` nats below the best (see the class)."""
@@ -1492,17 +1538,31 @@ class BayesianIP(_JointEstimator):
     merge : float or None
         Every :data:`MERGE_EVERY` readings, a component whose velocity hypotheses are
         within ``merge`` nats of their moment-matched Gaussian (:func:`merge_cost`,
-        Runnalls' bound on the divergence) is filtered as that one Gaussian from then on
-        (> 0; ``None``, the default, never merges). The merge keeps that reading's
-        estimate and posterior (the component's mean, covariance and weight); afterwards
-        the one filter only approximates the mixture. The hypotheses rarely converge so
-        far: with ``merge=0.1`` on the benchmark family, the UR5 reaches and the strokes
-        (100 held-out demonstrations per member) the RMSE over the true-phase oracle was
-        1.449 in geometric mean over the 36 points against 1.443 (10 demonstrations at 50 %
-        observed 2.77 against 2.53, the strokes at 30 % 1.79 against 1.68, the rest within
-        0.5 %), 69 runs of 3,900 losing the phase against 65, and no reading faster; on the
-        ``brigade`` scene's model, whose five hypotheses converge to within 0.06-0.1 nats by
-        a fifth of an episode, a step took 300 µs instead of 390 µs.
+        Runnalls' bound on the divergence) and whose weights have held still
+        (``merge_drift``) is filtered as that one Gaussian from then on (> 0; default 0.1;
+        ``None`` never merges). The merge keeps that reading's estimate and posterior (the
+        component's mean, covariance and weight); afterwards the one filter only
+        approximates the mixture. On the ``brigade`` scene's model (60 demonstrations, five
+        hypotheses) the hypotheses agree on the phase to 1e-3 and on the velocity to 0.5 %
+        from a fifth of an episode on, and their relative weights stop moving: replaying
+        ten recordings, nine were merged at 27-48 % of the episode, and a step took
+        375-385 instead of 452-496 µs (three rounds, alternating); closed loop (20
+        episodes) 19.8x real time instead of 18.7x.
+    merge_drift : float or None
+        A component is merged only when its hypotheses' log weights relative to its best
+        have moved by at most ``merge_drift`` nats from each check to the next over the
+        last :data:`MERGE_CHECKS` checks (> 0; default 0.05; ``None``: on ``merge``
+        alone): the readings no longer tell them apart. Runnalls' bound alone is near 0
+        whenever one hypothesis holds nearly all the weight, even while the readings still
+        move the others' by several nats, and a merge then drops hypotheses a later
+        reading would have favoured. With ``merge=0.1`` alone, on the benchmark family,
+        the UR5 reaches and the strokes (100 held-out demonstrations per member, phases of
+        ``bip``), 10 demonstrations lost the phase in 6 runs instead of 2 (RMSE at 50 %
+        observed 0.0957 against 0.0876) and the strokes' RMSE at 30 % rose from 0.0212 to
+        0.0226; with the default ``merge_drift`` every held-out demonstration's RMSE at 30,
+        50 and 80 % observed was within 5.3e-5 (a relative 3.1e-3, lengths 50-500) of
+        never merging, every median the same to the four digits printed, and the same 65
+        runs lost the phase.
     """
 
     def __init__(self, *, expected_length: float | None = None, velocity_spread: float = 0.3,
@@ -1512,7 +1572,8 @@ class BayesianIP(_JointEstimator):
                  velocity_noise: float = 0.005, noise_scale: float = 16.0,
                  share_posterior: bool = True, prune: float | None = 40.0,
                  retire: float | None = 1000.0, subspace: float | None = 1e-6,
-                 covariance_floor: float | None = 0.0, merge: float | None = None) -> None:
+                 covariance_floor: float | None = 0.0, merge: float | None = 0.1,
+                 merge_drift: float | None = 0.05) -> None:
         super().__init__(expected_length, velocity_spread, velocity_weights, min_speed,
                          max_speed, initial_phase_std, phase_noise, velocity_noise,
                          noise_scale, share_posterior)
@@ -1524,6 +1585,8 @@ class BayesianIP(_JointEstimator):
         self.covariance_floor = None if covariance_floor is None else check_positive_float(
             covariance_floor, "covariance_floor", allow_zero=True)
         self.merge = None if merge is None else check_positive_float(merge, "merge")
+        self.merge_drift = None if merge_drift is None else check_positive_float(
+            merge_drift, "merge_drift")
 
     def start(self, model: Any) -> JointPhaseTracker:
         """Return a fresh tracker for a :class:`~mixip.interfaces.FittedModel` (or a model)."""
@@ -1552,13 +1615,15 @@ class BayesianIP(_JointEstimator):
                 return SubspaceEKF(prior, subspace, component, model.basis, alpha, **options)
         return JointPhaseTracker(model, make, self.n_velocities,
                                  share_posterior=self.share_posterior, prune=self.prune,
-                                 retire=self.retire, merge=self.merge)
+                                 retire=self.retire, merge=self.merge,
+                                 merge_drift=self.merge_drift)
 
     def params(self) -> dict[str, Any]:
         """The constructor parameters (JSON-serialisable)."""
         return {**super().params(), "n_velocities": self.n_velocities, "prune": self.prune,
                 "retire": self.retire, "subspace": self.subspace,
-                "covariance_floor": self.covariance_floor, "merge": self.merge}
+                "covariance_floor": self.covariance_floor, "merge": self.merge,
+                "merge_drift": self.merge_drift}
 
 
 class EnsembleBIP(_JointEstimator):

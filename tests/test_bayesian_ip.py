@@ -14,6 +14,7 @@ import mixip
 from mixip.datasets import synthetic_handover
 from mixip.gaussian import BlockPosterior, DeferredPosterior
 from mixip.plugins.bayesian_ip import (
+    MERGE_CHECKS,
     MERGE_EVERY,
     BayesianIP,
     EnsembleBIP,
@@ -851,7 +852,7 @@ def test_merging_converged_hypotheses_keeps_the_estimate_of_that_reading(model, 
     """The moment-matched Gaussian has the component's moments: the estimate is the same."""
     rows = data.trajectories[45][:, :6]
     plain = _tracker(model, merge=None)
-    merged = _tracker(model, merge=1e9)
+    merged = _tracker(model, merge=1e9, merge_drift=None)
     for i, row in enumerate(rows[:3 * MERGE_EVERY]):
         a, b = plain.update(row), merged.update(row)
         if i < MERGE_EVERY - 1:
@@ -867,6 +868,44 @@ def test_merging_converged_hypotheses_keeps_the_estimate_of_that_reading(model, 
                                        [np.logaddexp.reduce(plain.filter.log_weights)])
     assert merged.component.size == 1
     assert abs(a.phase - b.phase) < 0.01         # after it: one filter, nearly the same
+
+
+def _relative_drifts(tracker, rows):
+    """Per merge check, the largest change of the hypotheses' log weights relative to the
+    best since the check before (the first check: ``inf``), with the tracker's estimates."""
+    drifts, last, estimates = [], None, []
+    for i, row in enumerate(rows):
+        estimates.append(tracker.update(row))
+        if (i + 1) % MERGE_EVERY == 0:
+            lw = tracker.filter.log_weights
+            relative = lw - lw.max()
+            drifts.append(np.inf if last is None else float(np.abs(relative - last).max()))
+            last = relative
+    return np.array(drifts), estimates
+
+
+def test_merge_waits_until_the_readings_no_longer_tell_the_hypotheses_apart(model, data):
+    """With ``merge_drift`` the merge comes at the first check after which the relative log
+    weights moved by at most that much over each of the last MERGE_CHECKS checks."""
+    rows = data.trajectories[45][:, :6]
+    drifts, plain = _relative_drifts(_tracker(model, merge=None), rows)
+    held = np.array([drifts[c - MERGE_CHECKS + 1:c + 1].max() if c >= MERGE_CHECKS
+                     else np.inf for c in range(drifts.size)])
+    threshold = float(held.min())
+    first = int(np.argmax(held <= threshold))         # the check that merges
+    assert first > MERGE_CHECKS and np.all(held[:first] > threshold)  # the guard waits
+    assert drifts[first - 1] <= threshold      # where one check alone would have merged
+    tracker = _tracker(model, merge=1e9, merge_drift=threshold)
+    at = (first + 1) * MERGE_EVERY - 1                # its reading
+    for i, row in enumerate(rows[:at + 1]):
+        out = tracker.update(row)
+        if i < at:
+            assert tracker.component.size == 5
+            assert out.phase == plain[i].phase and out.std == plain[i].std
+    assert tracker.component.size == 1
+    assert_same_mixture_estimate(out, plain[at], atol=1e-12)
+    with pytest.raises(ValueError, match="merge_drift must be a finite number > 0"):
+        _tracker(model, merge_drift=-1.0)
 
 
 def test_hypotheses_that_disagree_are_not_merged(model, data):
