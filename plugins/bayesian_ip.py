@@ -1144,7 +1144,7 @@ class JointPhaseTracker:
         self._n_readings += 1
         if not isinstance(self.filter, JointEKF):
             return
-        if self._prune is not None and self._n_hypotheses > 1:
+        if self._prune is not None and self.component.size > self._live_components():
             keep = hypotheses_to_keep(self.filter.log_weights, self.component, self._prune)
             if keep is not None:
                 self.filter.keep(keep)
@@ -1156,8 +1156,19 @@ class JointPhaseTracker:
                 and lw.max() - lw.min() > self._retire):
             self._retire_components(self._retire)
         if (self._merge is not None and self._n_readings % MERGE_EVERY == 0
-                and self.component.size > self._n_components - len(self.retired)):
+                and self.component.size > self._live_components()):
             self._merge_converged(self._merge)
+
+    def _live_components(self) -> int:
+        """The mixture components not retired."""
+        return self._n_components - len(self.retired)
+
+    def _one_per_task(self) -> bool:
+        """Whether every mixture component has one filter and none is retired.
+
+        From the start with one velocity hypothesis, or once each task's are merged.
+        """
+        return self.component.size == self._n_components and not self.retired
 
     def _merge_converged(self, tolerance: float) -> None:
         """Filter each component whose hypotheses have converged as one Gaussian.
@@ -1277,7 +1288,7 @@ class JointPhaseTracker:
         phase = float(resp @ tau)
         spread = float(resp @ (var + (tau - phase) ** 2))
         posterior = None
-        if self._n_hypotheses == 1 and not self.retired:
+        if self._one_per_task():
             per_component = tau.copy()
         elif self._n_components == 1:           # one task: its phase is the phase
             per_component = np.array([phase])
@@ -1327,7 +1338,7 @@ class JointPhaseTracker:
         log_w = np.asarray(f.log_weights, dtype=float)
         p = self.model.n_observed_dofs
         states = None
-        if self._n_hypotheses == 1 and not self.retired:
+        if self._one_per_task():                          # each task's filter: itself
             merged = BlockPosterior(means[:, skip:], covs[:, skip:, skip:], log_w, p)
         else:
             merged, states = merge_hypotheses(means, covs, log_w, self.component,
