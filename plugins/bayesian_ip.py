@@ -101,6 +101,7 @@ from mixip.gaussian import (
     BlockPosterior,
     DeferredPosterior,
     downdate,
+    lapack_routines,
     logsumexp,
 )
 from mixip.interfaces import PhaseEstimate, as_fitted
@@ -131,6 +132,33 @@ MERGE_EVERY = 10
 #: successive checks over which a component's hypotheses must keep their relative log
 #: weights (within ``merge_drift`` nats at each) before they may be merged
 MERGE_CHECKS = 2
+
+
+#: up to this many stacked innovation covariances are factorised by LAPACK one at a time
+#: (numpy.linalg's stacked ``cholesky`` and ``inv`` cost more for a few ``P x P`` systems)
+_LAPACK_FACTORS = 5
+
+
+def _factor_and_inverse(covs: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """Cholesky factors ``L`` and their inverses ``L^-1`` of ``(H, P, P)`` covariances.
+
+    Raises
+    ------
+    ValueError
+        If a covariance is not positive definite.
+    """
+    if covs.shape[0] > _LAPACK_FACTORS:
+        chol = _innovation_factor(covs, what)
+        return chol, np.linalg.inv(chol)
+    potrf, trtri, _ = lapack_routines()
+    chol, inverse = np.empty_like(covs), np.empty_like(covs)
+    for i, cov in enumerate(covs):
+        factor, info = potrf(cov, lower=1, clean=1)
+        if info:
+            raise ValueError(f"the {what} innovation covariance is not positive definite; "
+                             f"increase observation_noise")
+        chol[i], inverse[i] = factor, trtri(factor, lower=1)[0]
+    return chol, inverse
 
 
 def _innovation_factor(cov: np.ndarray, what: str) -> np.ndarray:
@@ -370,8 +398,7 @@ class JointEKF:
         covs = self._forecast_covs() if self._ended is not None else self._covs.copy()
         pred, js, innov = self._innovation(means, covs)
         h, p = pred.shape
-        chol = _innovation_factor(innov, "EKF")
-        chol_inv = np.linalg.inv(chol)                                       # L^-1
+        chol, chol_inv = _factor_and_inverse(innov, "EKF")                   # L, L^-1
         v = chol_inv @ js                                                    # L^-1 J Sigma
         u = (chol_inv @ (z - pred)[:, :, None])[..., 0]                      # L^-1 (z - h(s))
         means = means + (u[:, None, :] @ v)[:, 0]                            # eq. 3.17
