@@ -155,8 +155,7 @@ def _factor_and_inverse(covs: np.ndarray, what: str) -> tuple[np.ndarray, np.nda
     for i, cov in enumerate(covs):
         factor, info = potrf(cov, lower=1, clean=1)
         if info:
-            raise ValueError(f"the {what} innovation covariance is not positive definite; "
-                             f"increase observation_noise")
+            raise _indefinite(what)
         chol[i], inverse[i] = factor, trtri(factor, lower=1)[0]
     return chol, inverse
 
@@ -166,8 +165,13 @@ def _innovation_factor(cov: np.ndarray, what: str) -> np.ndarray:
     try:
         return np.linalg.cholesky(cov)
     except np.linalg.LinAlgError:
-        raise ValueError(f"the {what} innovation covariance is not positive definite; "
-                         f"increase observation_noise") from None
+        raise _indefinite(what) from None
+
+
+def _indefinite(what: str) -> ValueError:
+    """The error for the ``what`` filter's innovation covariance not positive definite."""
+    return ValueError(f"the {what} innovation covariance is not positive definite; "
+                      f"increase observation_noise")
 
 
 def _clamp(state: np.ndarray, bounds: np.ndarray, previous: np.ndarray | None = None) -> None:
@@ -1179,7 +1183,7 @@ class JointPhaseTracker:
         lw = self.filter.log_weights
         # a component's best is at least the smallest log weight: none can be retired
         # while the log weights span less than ``retire``
-        if (self._retire is not None and len(self.retired) < self._n_components - 1
+        if (self._retire is not None and self._live_components() > 1
                 and lw.max() - lw.min() > self._retire):
             self._retire_components(self._retire)
         if (self._merge is not None and self._n_readings % MERGE_EVERY == 0
@@ -1207,21 +1211,17 @@ class JointPhaseTracker:
         """
         f = self.filter
         component = self.component
-        # a component's hypotheses are adjacent: its slice [first, end), found in floats
-        # (a handful of hypotheses, checked every MERGE_EVERY readings on every session)
-        groups: dict[int, list[int]] = {}
-        for i, k in enumerate(component.tolist()):
-            groups.setdefault(k, [i, i])[1] = i + 1
+        groups = component_ranges(component, self._n_components)   # (k, first, end)
         if self._merge_drift is not None:
             lw = f.log_weights.tolist()
             relative = {}
-            for k, (first, end) in groups.items():
+            for k, first, end in groups:
                 top = max(lw[first:end])
                 relative[k] = [v - top for v in lw[first:end]]
             self._relative_history = [*self._relative_history, relative][-MERGE_CHECKS - 1:]
         keep = None
         means = covs = log_w = previous = None
-        for k, (first, end) in groups.items():
+        for k, first, end in groups:
             if end - first < 2 or (self._merge_drift is not None and not self._settled(k)):
                 continue
             rows = slice(first, end)
